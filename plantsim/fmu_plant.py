@@ -1,0 +1,610 @@
+"""Plants that are FMUs: any FMI 2.0 Co-Simulation FMU, stepped through FMPy on a fast path.
+
+:class:`FMUPlant` drives one instance, :class:`FMUPlantBatch` ``n`` independent instances of
+the same FMU. What the plant's ``x``, ``u`` and ``w`` mean is given by a
+:class:`~plantsim.spec.PlantSpec` whose names are FMI variable names: states are outputs that
+can be set before initialization (``initial="exact"``), inputs and disturbances are FMU inputs,
+and the disturbance ``w`` is additive around each disturbance input's nominal value (its start
+value unless given). Our CSTR is one such
+configuration (:func:`cstr_plant`, :func:`cstr_batch`), not a special case.
+
+Fast path. FMPy loads the library and instantiates it; each ``step`` then makes exactly three FMI
+calls (``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``) through pre-bound ctypes functions on
+preallocated buffers, and checks their status codes. Setting an
+arbitrary state uses the standard sequence ``fmi2Reset`` → parameters → states → setup →
+initialize, because FMI allows setting states only before initialization completes.
+
+Errors. A non-OK status from the FMU raises :class:`FMUError` with the FMU's own log message (e.g.
+``fmi2SetReal: Tc = nan is not finite``). After such an error the instance must be ``reset`` before
+the next step, because FMI leaves an instance's state undefined after an error.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import weakref
+import zipfile
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fmpy import calloc as fmpy_calloc
+from fmpy import extract, read_model_description
+from fmpy import free as fmpy_free
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2FMUstate,
+    fmi2Real,
+    fmi2True,
+    fmi2ValueReference,
+)
+from numpy.typing import ArrayLike, NDArray
+
+from plantsim.cstr import CSTR_FMU_PARAMETERS, CSTR_SPEC, CSTRParameters
+from plantsim.spec import PlantSpec, SpecError
+
+__all__ = [
+    "FMUError",
+    "FMUPlant",
+    "FMUPlantBatch",
+    "FMUSnapshot",
+    "cstr_batch",
+    "cstr_fmu_path",
+    "cstr_parameters",
+    "cstr_plant",
+]
+
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+_TRUE = ctypes.c_int(fmi2True)
+
+
+class FMUError(RuntimeError):
+    """The FMU could not be loaded, or an FMI call did not return fmi2OK/fmi2Warning."""
+
+
+def cstr_fmu_path() -> Path:
+    """Path of the CSTR FMU: ``$PLANTSIM_CSTR_FMU`` if set, else ``<repo>/build/fmu/CSTR.fmu``.
+
+    Raises:
+        FileNotFoundError: the FMU has not been built (run ``make fmu``).
+    """
+    env = os.environ.get("PLANTSIM_CSTR_FMU")
+    path = Path(env) if env else Path(__file__).resolve().parent.parent / "build/fmu/CSTR.fmu"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"CSTR FMU not found at {path}; build it with `make fmu` (or `python fmu/build.py`), "
+            "or point PLANTSIM_CSTR_FMU at a built CSTR.fmu"
+        )
+    return path
+
+
+def cstr_parameters(p: CSTRParameters) -> dict[str, float]:
+    """FMU parameter values for ``p`` (the feed values cAf, Tf are FMU inputs, not parameters)."""
+    d = p.to_dict()
+    return {name: d[name] for name in CSTR_FMU_PARAMETERS}
+
+
+@dataclass(frozen=True)
+class _Variable:
+    name: str
+    vr: int
+    causality: str
+    initial: str | None
+    start: float | None
+    min: float | None
+    max: float | None
+
+
+class _FMULibrary:
+    """One extracted FMU: its model description, unzip folder and the per-instance log."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FileNotFoundError(f"FMU file {self.path} does not exist")
+        if not self.path.is_file():
+            raise FMUError(f"{self.path} is not a file; expected an FMI 2.0 .fmu archive")
+        try:
+            md = read_model_description(str(self.path), validate=False)
+        except (zipfile.BadZipFile, KeyError, OSError, ValueError, SyntaxError) as e:
+            raise FMUError(f"{self.path} is not a valid FMU: {type(e).__name__}: {e}") from e
+        except Exception as e:  # lxml and FMPy raise several private exception types
+            raise FMUError(f"{self.path} is not a valid FMU: {type(e).__name__}: {e}") from e
+        if md.fmiVersion != "2.0":
+            raise FMUError(f"{self.path} is FMI {md.fmiVersion}; FMUPlant needs FMI 2.0")
+        if md.coSimulation is None:
+            raise FMUError(f"{self.path} has no Co-Simulation interface; FMUPlant needs one")
+        self.md = md
+        self.variables: dict[str, _Variable] = {}
+        for v in md.modelVariables:
+            if v.type != "Real":
+                continue
+            self.variables[v.name] = _Variable(
+                name=v.name,
+                vr=int(v.valueReference),
+                causality=v.causality,
+                initial=v.initial,
+                start=None if v.start is None else float(v.start),
+                min=None if v.min is None else float(v.min),
+                max=None if v.max is None else float(v.max),
+            )
+        self.unzip_dir = extract(str(self.path))
+        self._finalizer = weakref.finalize(self, shutil.rmtree, self.unzip_dir, True)
+        self.messages: dict[str, deque[str]] = {}
+        # One callbacks struct for all instances; the C proxy formats the variadic message.
+        self._logger = fmi2CallbackLoggerTYPE(self._log)
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = self._logger
+        # FMPy's calloc/free carry the right ctypes signatures (a bare libc.calloc would
+        # truncate the returned pointer to a C int).
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy_calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy_free)
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(ctypes.byref(self.callbacks))
+
+    def _log(self, env: Any, instance: bytes, status: int, category: bytes, msg: bytes) -> None:
+        name = instance.decode("utf-8", "replace") if instance else ""
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        self.messages.setdefault(name, deque(maxlen=20)).append(
+            f"[{label}] {msg.decode('utf-8', 'replace')}"
+        )
+
+    def variable(self, name: str, role: str, causalities: tuple[str, ...]) -> _Variable:
+        """The Real variable ``name``; a clear error if it is missing or has the wrong causality."""
+        v = self.variables.get(name)
+        if v is None:
+            listing = ", ".join(
+                f"{n} ({x.causality})" for n, x in self.variables.items() if x.causality != "local"
+            )
+            raise FMUError(
+                f"{self.path.name} has no Real variable {name!r} (wanted as {role}); "
+                f"its variables are: {listing}"
+            )
+        if v.causality not in causalities:
+            raise FMUError(
+                f"{self.path.name}: variable {name!r} has causality {v.causality!r}, but a {role} "
+                f"must have causality {' or '.join(causalities)}"
+            )
+        return v
+
+
+class _Instance:
+    """One FMU component with pre-bound FMI functions and its own buffers."""
+
+    def __init__(self, lib: _FMULibrary, name: str) -> None:
+        self.lib = lib
+        self.name = name
+        cwd = os.getcwd()  # FMU2Slave changes directory while loading the library
+        try:
+            self.slave = FMU2Slave(
+                guid=lib.md.guid,
+                unzipDirectory=lib.unzip_dir,
+                modelIdentifier=lib.md.coSimulation.modelIdentifier,
+                instanceName=name,
+            )
+            self.slave.instantiate(callbacks=lib.callbacks)
+        except Exception as e:
+            raise FMUError(f"cannot instantiate {lib.path}: {self._last_message() or e}") from e
+        finally:
+            os.chdir(cwd)
+        self.component = self.slave.component
+        # The fast path calls the same library through function objects without ctypes argtypes:
+        # every argument is passed as a ready-made ctypes object (c_void_p, arrays, c_size_t,
+        # c_double), which halves the per-call conversion cost of FMPy's typed bindings.
+        raw = ctypes.CDLL(self.slave.dll._name)  # the handle FMPy already opened
+        self.set_real = raw.fmi2SetReal
+        self.get_real = raw.fmi2GetReal
+        self.do_step = raw.fmi2DoStep
+        for f in (self.set_real, self.get_real, self.do_step):
+            f.restype = ctypes.c_int
+        self.c_component = ctypes.c_void_p(self.component)
+        self.alive = True
+
+    def _last_message(self) -> str:
+        msgs = self.lib.messages.get(self.name)
+        return msgs[-1] if msgs else ""
+
+    def fail(self, function: str, status: int) -> FMUError:
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        msg = self._last_message()
+        return FMUError(f"{function} returned {label}" + (f": {msg}" if msg else ""))
+
+    def call(self, function: str, *args: Any) -> None:
+        status = getattr(self.slave.dll, function)(self.component, *args)
+        if status > 1:
+            raise self.fail(function, status)
+
+    def free(self) -> None:
+        if self.alive:
+            self.alive = False
+            try:
+                self.slave.freeInstance()
+            except Exception:  # noqa: BLE001 - nothing useful to do when freeing fails
+                pass
+
+
+class FMUSnapshot:
+    """A saved FMU state (``fmi2GetFMUstate``) of one :class:`FMUPlant`; freed when collected."""
+
+    def __init__(self, plant: FMUPlant, handle: Any, k: int, state: NDArray[np.float64]) -> None:
+        self._plant_ref = weakref.ref(plant)
+        self.handle = handle
+        self.k = k
+        self.state = state
+        inst = plant._inst
+        self._finalizer = weakref.finalize(self, _free_state, inst, handle)
+
+
+def _free_state(inst: _Instance, handle: Any) -> None:
+    if inst.alive:
+        inst.slave.dll.fmi2FreeFMUstate(inst.component, ctypes.byref(handle))
+
+
+class _Common:
+    """Shared set-up of FMUPlant and FMUPlantBatch: variable mapping, parameters, nominal inputs."""
+
+    def _setup(
+        self,
+        path: str | os.PathLike[str],
+        spec: PlantSpec,
+        parameters: Mapping[str, float] | None,
+        disturbance_nominal: ArrayLike | None,
+    ) -> None:
+        self.spec = spec
+        lib = _FMULibrary(path)
+        self._lib = lib
+        states = [lib.variable(n, "state", ("output", "local")) for n in spec.state_names]
+        for v in states:
+            if v.initial not in ("exact", None) or v.start is None:
+                raise FMUError(
+                    f"{lib.path.name}: state {v.name!r} must have initial='exact' and a start "
+                    "value so that it can be set before initialization"
+                )
+        inputs = [lib.variable(n, "input", ("input",)) for n in spec.input_names]
+        dists = [lib.variable(n, "disturbance input", ("input",)) for n in spec.disturbance_names]
+        self._params: list[tuple[int, float]] = []
+        for name, value in (parameters or {}).items():
+            v = lib.variable(name, "parameter", ("parameter",))
+            value = float(value)
+            if not np.isfinite(value):
+                raise SpecError(f"parameter {name} = {value} is not finite")
+            self._params.append((v.vr, value))
+        if disturbance_nominal is None:
+            nominal = [v.start if v.start is not None else 0.0 for v in dists]
+        else:
+            nominal = list(np.asarray(disturbance_nominal, dtype=np.float64).reshape(-1))
+            if len(nominal) != len(dists):
+                raise SpecError(
+                    f"disturbance_nominal needs {len(dists)} values for {spec.disturbance_names}"
+                )
+        self.disturbance_nominal = np.asarray(nominal, dtype=np.float64)
+        nx, nu, nw = spec.n_x, spec.n_u, spec.n_w
+        self._vr_x = (fmi2ValueReference * nx)(*[v.vr for v in states])
+        self._vr_in = (fmi2ValueReference * (nu + nw))(*[v.vr for v in inputs + dists])
+        self._n_x = ctypes.c_size_t(nx)
+        self._n_in = ctypes.c_size_t(nu + nw)
+        self._dt = float(spec.dt)
+        self._dt_c = ctypes.c_double(self._dt)
+        self._t_c = ctypes.c_double(0.0)
+        if self._params:
+            self._vr_p = (fmi2ValueReference * len(self._params))(*[vr for vr, _ in self._params])
+            self._val_p = (fmi2Real * len(self._params))(*[val for _, val in self._params])
+
+    def _initialize(self, inst: _Instance, x0_buf: Any) -> None:
+        """Reset the instance, apply parameters and the state ``x0_buf``, and initialize it."""
+        inst.call("fmi2Reset")
+        if self._params:
+            inst.call("fmi2SetReal", self._vr_p, ctypes.c_size_t(len(self._params)), self._val_p)
+        inst.call("fmi2SetReal", self._vr_x, self._n_x, x0_buf)
+        inst.call("fmi2SetupExperiment", 0, fmi2Real(0.0), fmi2Real(0.0), 0, fmi2Real(0.0))
+        inst.call("fmi2EnterInitializationMode")
+        inst.call("fmi2ExitInitializationMode")
+
+    def _check_x0(self, x0: ArrayLike) -> NDArray[np.float64]:
+        return self.spec.check_state(x0)
+
+
+class FMUPlant(_Common):
+    """One FMI 2.0 Co-Simulation FMU as a :class:`~plantsim.plant.Plant`.
+
+    Args:
+        path: the ``.fmu`` file.
+        spec: names (FMI variable names), bounds and ``dt`` (min) of the plant.
+        parameters: FMU parameter values applied at every reset, by FMI name.
+        disturbance_nominal: nominal values of the disturbance inputs (default: their start values).
+        x0: initial state (default: the states' start values).
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        FMUError: not an FMI 2.0 CS FMU, or a name in ``spec``/``parameters`` is not one of its
+            variables (the message lists them).
+
+    Example:
+        >>> plant = cstr_plant()
+        >>> plant.reset([0.5, 350.0]).tolist()
+        [0.5, 350.0]
+        >>> bool(plant.step([300.0])[1] < 350.0)
+        True
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        spec: PlantSpec,
+        parameters: Mapping[str, float] | None = None,
+        disturbance_nominal: ArrayLike | None = None,
+        x0: ArrayLike | None = None,
+    ) -> None:
+        self._setup(path, spec, parameters, disturbance_nominal)
+        nx, nu, nw = spec.n_x, spec.n_u, spec.n_w
+        self._inst = _Instance(self._lib, f"{spec.name}#0")
+        self._x_buf = (fmi2Real * nx)()
+        self._x = np.frombuffer(self._x_buf, dtype=np.float64)
+        self._in_buf = (fmi2Real * (nu + nw))()
+        self._in = np.frombuffer(self._in_buf, dtype=np.float64)
+        self._nu = nu
+        self._nw = nw
+        self._nominal_list = self.disturbance_nominal.tolist()
+        self._k = 0
+        self._needs_reset = True
+        self._finalizer = weakref.finalize(self, self._inst.free)
+        if x0 is None:
+            x0 = [self._lib.variables[n].start for n in spec.state_names]
+        self.reset(x0)
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """Current state ``(n_x,)`` (a copy)."""
+        return self._x.copy()
+
+    @property
+    def t(self) -> float:
+        """Time since the last reset (min), ``k * dt``."""
+        return self._k * self._dt
+
+    def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
+        """Set the state to ``x0`` at ``t = 0`` (fmi2Reset, set, initialize) and return it.
+
+        Raises:
+            SpecError: ``x0`` has the wrong shape or is not finite.
+            FMUError: the FMU rejects ``x0`` (e.g. outside the variable's declared range).
+        """
+        x = self._check_x0(x0)
+        self._x[:] = x
+        self._needs_reset = True
+        self._initialize(self._inst, self._x_buf)
+        self._in[self._nu :] = self.disturbance_nominal
+        self._k = 0
+        self._needs_reset = False
+        return x.copy()
+
+    def step(self, u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Apply ``u`` (and additive disturbance ``w``, zero if None) for ``dt``; return the state.
+
+        The FMU itself validates the values (NaN, inf, declared range) and rejects bad ones with an
+        :class:`FMUError` naming the variable; after that the plant must be reset.
+        """
+        if self._needs_reset:
+            raise FMUError("the plant is in an undefined state after an FMU error; call reset()")
+        nu = self._nu
+        buf = self._in_buf
+        # Element-wise stores into the ctypes buffer: several times cheaper than a numpy slice
+        # assignment for the 1-3 values a step carries (this is the hot path of RL training).
+        try:
+            if len(u) != nu:
+                raise TypeError
+            for j in range(nu):
+                buf[j] = u[j]
+            if w is not None:
+                if len(w) != self._nw:
+                    raise TypeError
+                nominal = self._nominal_list
+                for j in range(self._nw):
+                    buf[nu + j] = nominal[j] + w[j]
+        except TypeError:
+            self._in[nu:] = self.disturbance_nominal
+            raise SpecError(
+                f"step needs u of shape ({nu},) and w of shape ({self._nw},) or None, got "
+                f"u = {u!r}, w = {w!r}"
+            ) from None
+        inst = self._inst
+        comp = inst.c_component
+        status = inst.set_real(comp, self._vr_in, self._n_in, self._in_buf)
+        if status > 1:
+            self._in[nu:] = self.disturbance_nominal
+            raise inst.fail("fmi2SetReal", status)
+        self._t_c.value = self._k * self._dt
+        status = inst.do_step(comp, self._t_c, self._dt_c, _TRUE)
+        if status > 1:
+            self._needs_reset = True
+            raise inst.fail("fmi2DoStep", status)
+        status = inst.get_real(comp, self._vr_x, self._n_x, self._x_buf)
+        if status > 1:
+            self._needs_reset = True
+            raise inst.fail("fmi2GetReal", status)
+        if w is not None:  # w acts for this step only
+            nominal = self._nominal_list
+            for j in range(self._nw):
+                buf[nu + j] = nominal[j]
+        self._k += 1
+        return self._x.copy()
+
+    def save(self) -> FMUSnapshot:
+        """Snapshot the full FMU state (``fmi2GetFMUstate``) and the plant's clock."""
+        if not self._lib.md.coSimulation.canGetAndSetFMUstate:
+            raise FMUError(f"{self._lib.path.name} cannot get and set its FMU state")
+        handle = fmi2FMUstate()
+        self._inst.call("fmi2GetFMUstate", ctypes.byref(handle))
+        return FMUSnapshot(self, handle, self._k, self._x.copy())
+
+    def restore(self, snapshot: FMUSnapshot) -> None:
+        """Return to ``snapshot`` (``fmi2SetFMUstate``); it must come from this plant."""
+        if not isinstance(snapshot, FMUSnapshot) or snapshot._plant_ref() is not self:
+            raise ValueError("restore() needs a snapshot taken by save() on this same plant")
+        self._inst.call("fmi2SetFMUstate", snapshot.handle)
+        self._k = snapshot.k
+        self._x[:] = snapshot.state
+        self._needs_reset = False
+
+    def close(self) -> None:
+        """Free the FMU instance now (otherwise it is freed when the plant is collected)."""
+        self._finalizer()
+
+
+class FMUPlantBatch(_Common):
+    """``n`` independent instances of one FMU stepped together (a ``BatchPlant``).
+
+    Inputs and outputs travel through one contiguous buffer each, filled and read by numpy in one
+    operation; the per-step Python work is the three FMI calls per instance.
+
+    Args:
+        path: the ``.fmu`` file.
+        n: number of instances (at least 1).
+        spec, parameters, disturbance_nominal: as for :class:`FMUPlant`.
+        x0: initial states ``(n, n_x)`` or one ``(n_x,)`` for all (default: start values).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        n: int,
+        spec: PlantSpec,
+        parameters: Mapping[str, float] | None = None,
+        disturbance_nominal: ArrayLike | None = None,
+        x0: ArrayLike | None = None,
+    ) -> None:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be a positive number of instances, got {n!r}")
+        self._setup(path, spec, parameters, disturbance_nominal)
+        self.n = int(n)
+        nx, nu, nw = spec.n_x, spec.n_u, spec.n_w
+        self._nu = nu
+        self._insts = [_Instance(self._lib, f"{spec.name}#{i}") for i in range(self.n)]
+        self._finalizer = weakref.finalize(self, _free_all, self._insts)
+        self._x_buf = (fmi2Real * (self.n * nx))()
+        self._X = np.frombuffer(self._x_buf, dtype=np.float64).reshape(self.n, nx)
+        self._in_buf = (fmi2Real * (self.n * (nu + nw)))()
+        self._IN = np.frombuffer(self._in_buf, dtype=np.float64).reshape(self.n, nu + nw)
+        dptr = ctypes.POINTER(fmi2Real)
+        base_x = ctypes.addressof(self._x_buf)
+        base_in = ctypes.addressof(self._in_buf)
+        self._x_ptrs = [ctypes.cast(base_x + 8 * nx * i, dptr) for i in range(self.n)]
+        self._in_ptrs = [ctypes.cast(base_in + 8 * (nu + nw) * i, dptr) for i in range(self.n)]
+        self._k = np.zeros(self.n, dtype=np.int64)
+        self._broken = np.zeros(self.n, dtype=bool)
+        if x0 is None:
+            x0 = [self._lib.variables[name].start for name in spec.state_names]
+        x0a = np.asarray(x0, dtype=np.float64)
+        self.reset(np.broadcast_to(x0a, (self.n, nx)) if x0a.ndim == 1 else x0a)
+
+    @property
+    def states(self) -> NDArray[np.float64]:
+        """Current states ``(n, n_x)`` (a copy)."""
+        return self._X.copy()
+
+    @property
+    def t(self) -> NDArray[np.float64]:
+        """Time of each instance since its last reset (min)."""
+        return self._k * self._dt
+
+    def reset(self, x0: ArrayLike, index: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Reset all instances to ``x0`` ``(n, n_x)``, or those in ``index`` to ``(k, n_x)`` rows."""
+        x0a = np.asarray(x0, dtype=np.float64)
+        idx = np.arange(self.n) if index is None else np.asarray(index, dtype=np.int64).reshape(-1)
+        if x0a.shape != (len(idx), self.spec.n_x):
+            raise SpecError(
+                f"x0 must have shape ({len(idx)}, {self.spec.n_x}) for {len(idx)} instances, "
+                f"got {x0a.shape}"
+            )
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise IndexError(f"instance index out of range 0..{self.n - 1}: {idx.tolist()}")
+        for row, i in zip(x0a, idx.tolist(), strict=True):
+            self._check_x0(row)
+            self._X[i] = row
+            self._broken[i] = True
+            self._initialize(self._insts[i], self._x_ptrs[i])
+            self._k[i] = 0
+            self._broken[i] = False
+        return self._X[idx].copy()
+
+    def step(self, u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Step all instances: ``u`` ``(n, n_u)``, ``w`` ``(n, n_w)`` or None -> ``(n, n_x)``."""
+        if self._broken.any():
+            bad = np.flatnonzero(self._broken).tolist()
+            raise FMUError(f"instances {bad} are undefined after an FMU error; reset them first")
+        nu = self._nu
+        self._IN[:, :nu] = u
+        if w is None:
+            self._IN[:, nu:] = self.disturbance_nominal
+        else:
+            self._IN[:, nu:] = self.disturbance_nominal + np.asarray(w, dtype=np.float64)
+        dt, dt_c, t_c = self._dt, self._dt_c, self._t_c
+        vr_in, n_in, vr_x, n_x = self._vr_in, self._n_in, self._vr_x, self._n_x
+        ks = self._k.tolist()
+        failures: list[str] = []
+        for i, inst in enumerate(self._insts):
+            comp = inst.c_component
+            status = inst.set_real(comp, vr_in, n_in, self._in_ptrs[i])
+            if status <= 1:
+                t_c.value = ks[i] * dt
+                status = inst.do_step(comp, t_c, dt_c, _TRUE)
+                if status <= 1:
+                    status = inst.get_real(comp, vr_x, n_x, self._x_ptrs[i])
+                    if status <= 1:
+                        continue
+            # Every instance steps on its own: the others go on, the failing one needs a reset.
+            self._broken[i] = True
+            failures.append(f"instance {i}: {inst.fail('step', status)}")
+        self._k[~self._broken] += 1
+        if failures:
+            raise FMUError("; ".join(failures))
+        return self._X.copy()
+
+    def close(self) -> None:
+        """Free all instances now."""
+        self._finalizer()
+
+
+def _free_all(insts: list[_Instance]) -> None:
+    for inst in insts:
+        inst.free()
+
+
+def cstr_plant(
+    params: CSTRParameters | None = None,
+    path: str | os.PathLike[str] | None = None,
+    x0: ArrayLike | None = None,
+) -> FMUPlant:
+    """The paper's CSTR as an :class:`FMUPlant` (spec :data:`~plantsim.cstr.CSTR_SPEC`)."""
+    p = params or CSTRParameters()
+    return FMUPlant(
+        path or cstr_fmu_path(),
+        CSTR_SPEC,
+        parameters=cstr_parameters(p),
+        disturbance_nominal=[p.cAf, p.Tf],
+        x0=x0,
+    )
+
+
+def cstr_batch(
+    n: int, params: CSTRParameters | None = None, path: str | os.PathLike[str] | None = None
+) -> FMUPlantBatch:
+    """``n`` CSTR instances as an :class:`FMUPlantBatch`."""
+    p = params or CSTRParameters()
+    return FMUPlantBatch(
+        path or cstr_fmu_path(),
+        n,
+        CSTR_SPEC,
+        parameters=cstr_parameters(p),
+        disturbance_nominal=[p.cAf, p.Tf],
+    )

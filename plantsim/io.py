@@ -1,0 +1,94 @@
+"""Atomic result files: a reader never sees a half-written file, an interrupted run loses nothing.
+
+Every writer goes to a temporary file in the target folder, flushes it to disk and renames it over
+the target (``os.replace`` is atomic on POSIX). :func:`read_json` turns a truncated or corrupt file
+into :class:`CorruptFileError`, so callers redo that piece of work instead of reading garbage.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "CorruptFileError",
+    "read_json",
+    "write_bytes_atomic",
+    "write_csv_atomic",
+    "write_json_atomic",
+    "write_text_atomic",
+    "save_figure_atomic",
+]
+
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+class CorruptFileError(ValueError):
+    """A result file exists but cannot be parsed (truncated, corrupt, or not what was expected)."""
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are meant to be shared
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return target
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
+    """Write ``obj`` as indented JSON (keys in insertion order, no NaN) atomically."""
+    return write_text_atomic(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+
+
+def write_csv_atomic(
+    path: str | os.PathLike[str], header: Sequence[str], rows: Iterable[Sequence[Any]]
+) -> Path:
+    """Write a CSV with a header row atomically; floats keep full precision (``repr``)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for row in rows:
+        w.writerow([repr(float(v)) if isinstance(v, float) else v for v in row])
+    return write_text_atomic(path, buf.getvalue())
+
+
+def save_figure_atomic(fig: Any, path: str | os.PathLike[str], **savefig_kwargs: Any) -> Path:
+    """Save a matplotlib figure atomically (the format follows the file suffix)."""
+    target = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=target.suffix.lstrip(".") or "png", **savefig_kwargs)
+    return write_bytes_atomic(target, buf.getvalue())
+
+
+def read_json(path: str | os.PathLike[str]) -> Any:
+    """Read a JSON file; a missing file raises FileNotFoundError, a corrupt one CorruptFileError."""
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise CorruptFileError(f"{p} is not valid JSON ({e}); delete it or rerun to redo it") from e

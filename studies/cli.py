@@ -1,0 +1,69 @@
+"""The ``plantsim`` command line.
+
+    plantsim demo [--out DIR] [--steps N]
+    plantsim --help
+
+Each study module registers its own sub-command; unknown arguments are an error naming them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from plantsim import __version__
+
+__all__ = ["build_parser", "main"]
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from plantsim.config import replace_checked
+    from studies.demo import DemoConfig, main
+
+    cfg = DemoConfig()
+    changes = {"out_dir": args.out} if args.out else {}
+    if args.steps is not None:
+        changes["steps"] = args.steps
+    main(replace_checked(cfg, **changes))
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="plantsim",
+        description="Safe RL for process control: CSTR FMU, invariant sets, CIS-enhanced PPO.",
+    )
+    parser.add_argument("--version", action="version", version=f"plantsim {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    demo = sub.add_parser("demo", help="saturated LQR on the CSTR FMU from a few initial states")
+    demo.add_argument("--out", help="results folder (default results/demo)")
+    demo.add_argument("--steps", type=_positive_int, help="sampling periods per run (default 50)")
+    demo.set_defaults(func=_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``plantsim`` console command."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        print(f"plantsim {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,122 @@
+"""Report plots of closed-loop runs: the state-space picture and the time series.
+
+matplotlib with the non-interactive Agg backend; every figure is saved atomically as PNG at a
+resolution meant for print (a reader of the paper compares them with its Figs. 6-7).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import ArrayLike  # noqa: E402
+
+from plantsim.io import save_figure_atomic  # noqa: E402
+from plantsim.spec import Box  # noqa: E402
+from studies.runner import Trajectory  # noqa: E402
+
+__all__ = ["plot_state_space", "plot_time_series"]
+
+_DPI = 150
+
+
+def _label(name: str, unit: str) -> str:
+    pretty = {"cA": "$c_A$", "T": "$T$", "Tc": "$T_c$"}.get(name, name)
+    return f"{pretty} ({unit})"
+
+
+def _draw_box(ax: plt.Axes, box: Box, label: str) -> None:
+    lo, hi = box.lo, box.hi
+    ax.add_patch(
+        plt.Rectangle(
+            (lo[1], lo[0]),
+            hi[1] - lo[1],
+            hi[0] - lo[0],
+            fill=False,
+            ls="--",
+            lw=1.2,
+            ec="0.3",
+            label=label,
+        )
+    )
+
+
+def plot_state_space(
+    trajectories: Sequence[Trajectory],
+    path: str | Path,
+    *,
+    steady_state: ArrayLike | None = None,
+    title: str = "Closed-loop trajectories",
+) -> Path:
+    """Trajectories in the (T, c_A) plane with the constraint box X; start ○, end ×.
+
+    The paper draws T on the horizontal axis and c_A on the vertical one; so do we.
+    """
+    spec = trajectories[0].spec
+    fig, ax = plt.subplots(figsize=(6.0, 4.6))
+    _draw_box(ax, spec.X, "constraints $X$")
+    colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(trajectories)))
+    for i, (tr, c) in enumerate(zip(trajectories, colors, strict=True)):
+        ax.plot(tr.x[:, 1], tr.x[:, 0], "-", color=c, lw=1.4, label=f"run {i}")
+        ax.plot(tr.x[0, 1], tr.x[0, 0], "o", color=c, ms=6, mfc="white", mew=1.5)
+        ax.plot(tr.x[-1, 1], tr.x[-1, 0], "x", color=c, ms=7, mew=2)
+    if steady_state is not None:
+        xs = np.asarray(steady_state, dtype=np.float64)
+        ax.plot(xs[1], xs[0], "*", color="crimson", ms=13, label="steady state $x_s$", zorder=5)
+    ax.set_xlabel(_label(spec.state_names[1], spec.state_units[1]))
+    ax.set_ylabel(_label(spec.state_names[0], spec.state_units[0]))
+    pad_T, pad_c = 0.15 * spec.X.width[1], 0.08 * spec.X.width[0]
+    T_all = np.concatenate([tr.x[:, 1] for tr in trajectories])
+    c_all = np.concatenate([tr.x[:, 0] for tr in trajectories])
+    ax.set_xlim(min(spec.X.lo[1], T_all.min()) - pad_T, max(spec.X.hi[1], T_all.max()) + pad_T)
+    ax.set_ylim(min(spec.X.lo[0], c_all.min()) - pad_c, max(spec.X.hi[0], c_all.max()) + pad_c)
+    ax.set_title(title + "  (○ start, × end)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best", ncol=2)
+    fig.tight_layout()
+    out = save_figure_atomic(fig, path, dpi=_DPI)
+    plt.close(fig)
+    return out
+
+
+def plot_time_series(
+    trajectories: Sequence[Trajectory], path: str | Path, *, title: str = "Closed-loop response"
+) -> Path:
+    """States and applied inputs over time, one panel each, with their bounds dashed."""
+    spec = trajectories[0].spec
+    n_panels = spec.n_x + spec.n_u
+    fig, axes = plt.subplots(n_panels, 1, figsize=(6.4, 2.0 * n_panels + 0.6), sharex=True)
+    colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(trajectories)))
+    for i, (tr, c) in enumerate(zip(trajectories, colors, strict=True)):
+        for j in range(spec.n_x):
+            axes[j].plot(tr.t, tr.x[:, j], color=c, lw=1.3, label=f"run {i}")
+        for j in range(spec.n_u):
+            axes[spec.n_x + j].step(tr.t[:-1], tr.u_applied[:, j], where="post", color=c, lw=1.3)
+            moved = tr.intervened
+            if moved.any():
+                axes[spec.n_x + j].plot(
+                    tr.t[:-1][moved], tr.u_applied[moved, j], "r.", ms=4, label="intervention"
+                )
+    for j in range(spec.n_x):
+        for bound in (spec.X.lo[j], spec.X.hi[j]):
+            axes[j].axhline(bound, ls="--", color="0.4", lw=1)
+        axes[j].set_ylabel(_label(spec.state_names[j], spec.state_units[j]))
+    for j in range(spec.n_u):
+        ax = axes[spec.n_x + j]
+        for bound in (spec.U.lo[j], spec.U.hi[j]):
+            ax.axhline(bound, ls="--", color="0.4", lw=1)
+        ax.set_ylabel(_label(spec.input_names[j], spec.input_units[j]))
+    axes[-1].set_xlabel("time (min)")
+    axes[0].set_title(title + "  (dashed: constraints)")
+    axes[0].legend(fontsize=8, ncol=3, loc="best")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = save_figure_atomic(fig, path, dpi=_DPI)
+    plt.close(fig)
+    return out

@@ -1,0 +1,268 @@
+"""FMUPlant / FMUPlantBatch on the real CSTR FMU: accuracy, state handling, batches, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import simulate_fmu
+
+from plantsim.cstr import CSTR_SPEC, CSTRParameters
+from plantsim.fmu_plant import (
+    FMUError,
+    FMUPlant,
+    FMUPlantBatch,
+    cstr_batch,
+    cstr_fmu_path,
+    cstr_parameters,
+    cstr_plant,
+)
+from plantsim.plant import BatchPlant, Plant
+from plantsim.spec import SpecError
+
+SCALE = np.array([1.0, 10.0])  # state ranges of X: cA 0..1 mol/L, T 345..355 K
+
+
+def test_protocols() -> None:
+    assert isinstance(cstr_plant(), Plant)
+    assert isinstance(cstr_batch(2), BatchPlant)
+
+
+def test_one_step_matches_radau_reference_everywhere(radau_reference: dict) -> None:
+    """Issue target: within 1e-6 of Radau (rtol 1e-12), relative to each state's range."""
+    ref = radau_reference
+    assert len(ref["x"]) >= 2000
+    batch = cstr_batch(len(ref["x"]))
+    batch.reset(ref["x"])
+    got = batch.step(ref["u"], ref["w"])
+    err = np.abs(got - ref["x_next"]) / SCALE
+    assert err.max() <= 1e-6, f"max scaled error {err.max():.3g} at row {err.max(1).argmax()}"
+    # The file contains ignition: one step from inside X to far above 355 K.
+    assert ref["x_next"][:, 1].max() > 380.0
+
+
+def test_single_plant_equals_batch_bitwise(radau_reference: dict) -> None:
+    ref = radau_reference
+    rows = slice(0, 50)
+    batch = cstr_batch(50)
+    batch.reset(ref["x"][rows])
+    b = batch.step(ref["u"][rows], ref["w"][rows])
+    plant = cstr_plant()
+    for i, (x, u, w) in enumerate(zip(ref["x"][rows], ref["u"][rows], ref["w"][rows], strict=True)):
+        plant.reset(x)
+        assert np.array_equal(plant.step(u, w), b[i])
+
+
+def test_same_input_same_bits_whatever_the_history() -> None:
+    plant = cstr_plant()
+    plant.reset([0.5, 350.0])
+    first = plant.step([305.0])
+    plant.reset([0.9, 346.0])
+    for _ in range(7):
+        plant.step([290.0])
+    plant.reset([0.5, 350.0])
+    assert np.array_equal(plant.step([305.0]), first)
+
+
+def test_reset_sets_state_and_clock() -> None:
+    plant = cstr_plant()
+    plant.reset([0.7, 348.0])
+    for _ in range(3):
+        plant.step([300.0])
+    assert plant.t == pytest.approx(0.3)
+    x = plant.reset([0.25, 352.5])
+    assert x.tolist() == [0.25, 352.5] == plant.state.tolist()
+    assert plant.t == 0.0
+
+
+def test_save_restore_round_trips_exactly() -> None:
+    plant = cstr_plant(x0=[0.6, 349.0])
+    plant.step([301.0])
+    snap = plant.save()
+    t_saved, x_saved = plant.t, plant.state
+    path_a = [plant.step([u]) for u in (290.0, 310.0, 315.0)]
+    plant.restore(snap)
+    assert plant.t == t_saved and np.array_equal(plant.state, x_saved)
+    path_b = [plant.step([u]) for u in (290.0, 310.0, 315.0)]
+    assert all(np.array_equal(a, b) for a, b in zip(path_a, path_b, strict=True))
+    # A snapshot survives many restores, and another plant's snapshot is refused.
+    plant.restore(snap)
+    plant.restore(snap)
+    with pytest.raises(ValueError, match="same plant"):
+        cstr_plant().restore(snap)
+
+
+def test_instances_are_independent() -> None:
+    a, b = cstr_plant(x0=[0.5, 350.0]), cstr_plant(x0=[0.5, 350.0])
+    alone = cstr_plant(x0=[0.5, 350.0])
+    solo = [alone.step([300.0]) for _ in range(5)]
+    inter = []
+    for _ in range(5):
+        b.step([315.0])  # interleaved work on another instance must not leak into a
+        inter.append(a.step([300.0]))
+    assert all(np.array_equal(p, q) for p, q in zip(solo, inter, strict=True))
+    assert not np.array_equal(a.state, b.state)
+
+
+def test_batch_partial_reset_and_shapes() -> None:
+    batch = cstr_batch(3)
+    batch.reset(np.array([[0.5, 350.0], [0.6, 349.0], [0.4, 351.0]]))
+    batch.step(np.full((3, 1), 300.0))
+    keep = batch.states[[0, 2]]
+    batch.reset(np.array([[0.9, 346.0]]), index=[1])
+    s = batch.states
+    assert s[1].tolist() == [0.9, 346.0]
+    assert np.array_equal(s[[0, 2]], keep)
+    assert batch.t.tolist() == pytest.approx([0.1, 0.0, 0.1])
+    with pytest.raises(SpecError, match=r"shape \(2, 2\)"):
+        batch.reset(np.zeros((3, 2)), index=[0, 1])
+
+
+def test_disturbance_acts_on_feed_inputs() -> None:
+    plant = cstr_plant(x0=[0.5, 350.0])
+    nominal = plant.step([300.0])
+    plant.reset([0.5, 350.0])
+    hot = plant.step([300.0], [0.0, 2.0])
+    assert hot[1] > nominal[1]
+    # w is not sticky: the next step without w is nominal again.
+    plant.reset([0.5, 350.0])
+    plant.step([300.0], [0.1, 2.0])
+    after = plant.step([300.0])
+    plant.reset([0.5, 350.0])
+    plant.step([300.0], [0.1, 2.0])
+    plant.restore(plant.save())
+    assert np.array_equal(plant.step([300.0]), after)
+
+
+def test_parameters_reach_the_fmu() -> None:
+    cold = cstr_plant(CSTRParameters(UA=1.0e5), x0=[0.5, 350.0])
+    base = cstr_plant(x0=[0.5, 350.0])
+    # Twice the heat transfer with a cold jacket cools faster.
+    assert cold.step([290.0])[1] < base.step([290.0])[1]
+    # and survive a reset (fmi2Reset restores defaults; the plant re-applies them)
+    cold.reset([0.5, 350.0])
+    base.reset([0.5, 350.0])
+    assert cold.step([290.0])[1] < base.step([290.0])[1]
+
+
+def test_simulate_fmu_agrees_with_fast_path() -> None:
+    res = simulate_fmu(
+        str(cstr_fmu_path()),
+        stop_time=0.5,
+        output_interval=0.1,
+        start_values={"cA": 0.6, "T": 349.0, "Tc": 305.0},
+    )
+    plant = cstr_plant(x0=[0.6, 349.0])
+    ours = np.array([plant.step([305.0]) for _ in range(5)])
+    theirs = np.stack([res["cA"][1:], res["T"][1:]], axis=1)
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("u", "message"),
+    [
+        ([float("nan")], "Tc = nan is not finite"),
+        ([float("inf")], "Tc = inf is not finite"),
+        ([400.0], r"Tc = 400 is outside its declared range \[285, 315\]"),
+    ],
+)
+def test_bad_input_is_a_clear_error_and_needs_reset(u: list[float], message: str) -> None:
+    plant = cstr_plant(x0=[0.5, 350.0])
+    with pytest.raises(FMUError, match=message):
+        plant.step(u)
+    plant.reset([0.5, 350.0])
+    assert np.isfinite(plant.step([300.0])).all()
+
+
+def test_bad_disturbance_and_state() -> None:
+    plant = cstr_plant()
+    with pytest.raises(FMUError, match="cAf = nan"):
+        plant.step([300.0], [float("nan"), 0.0])
+    with pytest.raises(SpecError, match="state T = nan is not finite"):
+        plant.reset([0.5, float("nan")])
+    with pytest.raises(FMUError, match=r"cA = -0.5 is outside"):
+        plant.reset([-0.5, 350.0])
+    with pytest.raises(FMUError, match="call reset"):
+        plant.step([300.0])
+    with pytest.raises(SpecError, match=r"shape \(2,\)"):
+        plant.reset([0.5, 350.0, 1.0])
+
+
+def test_batch_error_names_the_instance() -> None:
+    batch = cstr_batch(3)
+    u = np.array([[300.0], [float("nan")], [300.0]])
+    with pytest.raises(FMUError, match=r"instance 1: .*Tc = nan"):
+        batch.step(u)
+    # the other instances went on stepping; the failing one waits for its reset
+    assert batch.t.tolist() == pytest.approx([0.1, 0.0, 0.1])
+    with pytest.raises(FMUError, match=r"instances \[1\]"):
+        batch.step(np.full((3, 1), 300.0))
+    batch.reset(np.array([[0.5, 350.0]]), index=[1])
+    batch.step(np.full((3, 1), 300.0))
+    assert batch.t.tolist() == pytest.approx([0.2, 0.1, 0.2])
+
+
+def test_missing_and_corrupt_fmu(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        FMUPlant(tmp_path / "nope.fmu", CSTR_SPEC)
+    bad = tmp_path / "bad.fmu"
+    bad.write_bytes(b"this is not a zip archive")
+    with pytest.raises(FMUError, match="not a valid FMU"):
+        FMUPlant(bad, CSTR_SPEC)
+    truncated = tmp_path / "truncated.fmu"
+    truncated.write_bytes(cstr_fmu_path().read_bytes()[:2000])
+    with pytest.raises(FMUError, match="not a valid FMU"):
+        FMUPlant(truncated, CSTR_SPEC)
+
+
+def test_missing_default_fmu_says_how_to_build(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
+    monkeypatch.setenv("PLANTSIM_CSTR_FMU", str(tmp_path / "missing.fmu"))
+    with pytest.raises(FileNotFoundError, match="make fmu"):
+        cstr_fmu_path()
+
+
+def test_wrong_variable_names_list_the_real_ones() -> None:
+    spec = dataclasses.replace(CSTR_SPEC, state_names=("cA", "Temp"))
+    with pytest.raises(FMUError, match=r"no Real variable 'Temp'.*T \(output\)"):
+        FMUPlant(cstr_fmu_path(), spec)
+    spec = dataclasses.replace(CSTR_SPEC, input_names=("q",))
+    with pytest.raises(FMUError, match="causality 'parameter'.*must have causality input"):
+        FMUPlant(cstr_fmu_path(), spec)
+    with pytest.raises(FMUError, match="no Real variable 'UAx'"):
+        FMUPlant(cstr_fmu_path(), CSTR_SPEC, parameters={"UAx": 1.0})
+    with pytest.raises(ValueError, match="positive number of instances"):
+        FMUPlantBatch(cstr_fmu_path(), 0, CSTR_SPEC)
+
+
+def test_bad_parameter_rejected_by_the_fmu() -> None:
+    params = cstr_parameters(CSTRParameters())
+    params["V"] = -1.0
+    with pytest.raises(FMUError, match=r"V = -1 is outside"):
+        FMUPlant(cstr_fmu_path(), CSTR_SPEC, parameters=params)
+
+
+def test_setting_a_state_after_initialization_is_refused_by_the_fmu() -> None:
+    """The FMI rule that shapes reset(): states are settable only before initialization."""
+    plant = cstr_plant()
+    inst = plant._inst
+    with pytest.raises(FMUError, match="before initialization"):
+        inst.call("fmi2SetReal", plant._vr_x, plant._n_x, plant._x_buf)
+
+
+def test_too_few_integrator_steps_is_an_error_not_garbage() -> None:
+    from fmpy.fmi2 import fmi2Integer, fmi2Real, fmi2ValueReference
+
+    plant = cstr_plant()
+    inst = plant._inst
+    inst.call("fmi2Reset")
+    inst.call("fmi2SetInteger", (fmi2ValueReference * 1)(0), 1, (fmi2Integer * 1)(2))
+    # an igniting start (cA 0.9, T 354.9, Tc 315) needs far more than two steps
+    vrs = (fmi2ValueReference * 3)(0, 1, 2)
+    inst.call("fmi2SetReal", vrs, 3, (fmi2Real * 3)(0.9, 354.9, 315.0))
+    inst.call("fmi2SetupExperiment", 0, 0.0, 0.0, 0, 0.0)
+    inst.call("fmi2EnterInitializationMode")
+    inst.call("fmi2ExitInitializationMode")
+    with pytest.raises(FMUError, match="max_steps reached"):
+        inst.call("fmi2DoStep", 0.0, 0.1, 1)

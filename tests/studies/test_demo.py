@@ -1,0 +1,70 @@
+"""The demo study end to end (tiny config) and the plantsim CLI around it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plantsim.config import ConfigError, from_dict
+from studies.cli import main as cli_main
+from studies.demo import DemoConfig, main
+
+
+def test_demo_writes_config_results_and_figures(tmp_path: Path) -> None:
+    cfg = DemoConfig(initial_states=((0.3, 354.0), (0.7, 345.5)), steps=30, out_dir=str(tmp_path))
+    out = main(cfg)
+    assert out == tmp_path
+    for name in (
+        "config.json",
+        "results.json",
+        "trajectories.csv",
+        "trajectories.npz",
+        "state_space.png",
+        "time_series.png",
+    ):
+        assert (out / name).stat().st_size > 0, name
+    # the stored config rebuilds the same config (a reader can rerun it)
+    stored = json.loads((out / "config.json").read_text())
+    assert from_dict(DemoConfig, stored) == cfg
+    results = json.loads((out / "results.json").read_text())
+    assert results["all_stayed_in_X"] is True
+    assert len(results["runs"]) == 2
+    np.testing.assert_allclose(
+        results["runs"][0]["x_final"], results["controller"]["x_s"], atol=1e-3
+    )
+    assert (out / "state_space.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_rejects_bad_config() -> None:
+    with pytest.raises(ConfigError, match=r"\(1.5, 350.0\) is outside X"):
+        DemoConfig(initial_states=((1.5, 350.0),))
+    with pytest.raises(ConfigError, match="unknown setting 'step'"):
+        from_dict(DemoConfig, {"step": 3})
+
+
+def test_cli_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main(["demo", "--out", str(tmp_path), "--steps", "5"]) == 0
+    assert "results written to" in capsys.readouterr().out
+    assert json.loads((tmp_path / "config.json").read_text())["steps"] == 5
+
+
+def test_cli_rejects_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        cli_main(["demo", "--steps", "-3"])
+    assert e.value.code == 2
+    assert "expected a positive integer, got -3" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_main(["no-such-command"])
+    assert "invalid choice: 'no-such-command'" in capsys.readouterr().err
+
+
+def test_console_script_help() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "studies.cli", "--help"], capture_output=True, text=True, check=True
+    )
+    assert "demo" in result.stdout
