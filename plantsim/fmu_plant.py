@@ -518,7 +518,7 @@ class FMUPlantBatch(_Common):
         return self._k * self._dt
 
     def reset(self, x0: ArrayLike, index: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Reset all instances to ``x0`` ``(n, n_x)``, or those in ``index`` to ``(k, n_x)`` rows."""
+        """Reset all instances to ``x0`` ``(n, n_x)``, or those in ``index`` to ``(k, n_x)``."""
         x0a = np.asarray(x0, dtype=np.float64)
         idx = np.arange(self.n) if index is None else np.asarray(index, dtype=np.int64).reshape(-1)
         if x0a.shape != (len(idx), self.spec.n_x):

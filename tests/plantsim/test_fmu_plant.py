@@ -266,3 +266,36 @@ def test_too_few_integrator_steps_is_an_error_not_garbage() -> None:
     inst.call("fmi2ExitInitializationMode")
     with pytest.raises(FMUError, match="max_steps reached"):
         inst.call("fmi2DoStep", 0.0, 0.1, 1)
+
+
+def test_fmu_equals_casadi_model_and_shares_its_steady_state(radau_reference: dict) -> None:
+    """Plant and model agree: the FMU, the CasADi one-step map and Radau are one system."""
+    from plantsim.model import cstr_model
+
+    model = cstr_model()
+    ref = radau_reference
+    rows = slice(0, 300)
+    batch = cstr_batch(300)
+    batch.reset(ref["x"][rows])
+    fmu = batch.step(ref["u"][rows], ref["w"][rows])
+    cas = model.step_batch(ref["x"][rows], ref["u"][rows], ref["w"][rows])
+    assert (np.abs(fmu - cas) / SCALE).max() <= 2e-6
+    # The paper's economic steady state (Sec. 6.4): the model's root is a fixed point of the FMU.
+    x_s, u_s = model.steady_state({"T": 354.98})
+    assert x_s[0] == pytest.approx(0.4132, abs=1e-4) and u_s[0] == pytest.approx(298.68, abs=0.01)
+    plant = cstr_plant(x0=x_s)
+    np.testing.assert_allclose(plant.step(u_s), x_s, atol=1e-8)
+
+
+def test_any_mapping_of_the_fmu_variables_works() -> None:
+    """The CSTR is one configuration: here the same FMU with only T_f as disturbance input."""
+    from plantsim.spec import Box
+
+    spec = dataclasses.replace(
+        CSTR_SPEC, disturbance_names=("Tf",), disturbance_units=("K",), W=Box((-2.0,), (2.0,))
+    )
+    plant = FMUPlant(cstr_fmu_path(), spec, x0=[0.5, 350.0])
+    assert plant.disturbance_nominal.tolist() == [350.0]  # the FMU's start value
+    hot = plant.step([300.0], [2.0])
+    ref = cstr_plant(x0=[0.5, 350.0]).step([300.0], [0.0, 2.0])
+    assert np.array_equal(hot, ref)
