@@ -580,31 +580,27 @@ def _free_all(insts: list[_Instance]) -> None:
         inst.free()
 
 
+def _cstr_setup(params: CSTRParameters | None) -> dict[str, Any]:
+    """Keyword arguments that make an FMU plant the paper's CSTR with parameters ``params``."""
+    p = params or CSTRParameters()
+    return {
+        "spec": CSTR_SPEC,
+        "parameters": cstr_parameters(p),
+        "disturbance_nominal": [p.cAf, p.Tf],
+    }
+
+
 def cstr_plant(
     params: CSTRParameters | None = None,
     path: str | os.PathLike[str] | None = None,
     x0: ArrayLike | None = None,
 ) -> FMUPlant:
     """The paper's CSTR as an :class:`FMUPlant` (spec :data:`~plantsim.cstr.CSTR_SPEC`)."""
-    p = params or CSTRParameters()
-    return FMUPlant(
-        path or cstr_fmu_path(),
-        CSTR_SPEC,
-        parameters=cstr_parameters(p),
-        disturbance_nominal=[p.cAf, p.Tf],
-        x0=x0,
-    )
+    return FMUPlant(path or cstr_fmu_path(), x0=x0, **_cstr_setup(params))
 
 
 def cstr_batch(
     n: int, params: CSTRParameters | None = None, path: str | os.PathLike[str] | None = None
 ) -> FMUPlantBatch:
     """``n`` CSTR instances as an :class:`FMUPlantBatch`."""
-    p = params or CSTRParameters()
-    return FMUPlantBatch(
-        path or cstr_fmu_path(),
-        n,
-        CSTR_SPEC,
-        parameters=cstr_parameters(p),
-        disturbance_nominal=[p.cAf, p.Tf],
-    )
+    return FMUPlantBatch(path or cstr_fmu_path(), n, **_cstr_setup(params))
