@@ -1,6 +1,9 @@
 """The ``plantsim`` command line.
 
     plantsim demo [--out DIR] [--steps N]
+    plantsim sets compute [--robust] [--preset quick|default|paper] [--out DIR]
+    plantsim study offline-training [--preset quick|default|paper] [...]
+    plantsim study sampling-efficiency [--preset quick|default|paper] [...]
     plantsim --help
 
 Each study module registers its own sub-command; unknown arguments are an error naming them.
@@ -51,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", help="results folder (default results/demo)")
     demo.add_argument("--steps", type=_positive_int, help="sampling periods per run (default 50)")
     demo.set_defaults(func=_demo)
+
+    from studies import sets_study
+
+    sets_study.add_cli(sub)
     return parser
 
 

@@ -1,0 +1,321 @@
+"""The invariant-set study: the CSTR's CIS and RCIS, certified polytopes, the economic optimum.
+
+``main(SetsStudyConfig()) -> Path`` writes, under ``config.out`` (default ``results/sets``):
+
+* ``cis.json`` (+ ``cis.npz``) and, with ``robust``, ``rcis.json`` (+ ``rcis.npz``): the certified
+  polytope ``A, b``, the grid, the input grid, the backup table (in the ``.npz``, checksummed),
+  the model parameters, ``dt``, ``W``, statistics and hashes (:mod:`plantsim.invariance`);
+* ``steady_state.json``: the economic steady state over each set (paper eq. (ss_opt));
+* ``sets.png``: constraints, cells, outer approximations, polytopes, the steady-state curve and
+  the optimum (paper Figs. 4 and 8);
+* ``config.json`` (the exact configuration) and ``summary.json`` (every measured number).
+
+A set file whose hash matches the current configuration is reused; a missing, corrupt, partial or
+mismatched one is recomputed (the reason is recorded in ``summary.json``), never silently reused.
+On the command line::
+
+    plantsim sets compute [--robust] [--preset quick|default|paper] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.cstr import CSTR_SPEC, CSTRParameters
+from plantsim.invariance import (
+    CISConfig,
+    CSTREnclosureModel,
+    FitConfig,
+    InvariantSet,
+    SetMismatchError,
+    compute_invariant_set,
+    config_hash,
+    load_invariant_set,
+    load_set,
+    model_hash,
+)
+from plantsim.io import CorruptFileError, save_figure_atomic, write_json_atomic
+from plantsim.sets import Polytope
+
+__all__ = ["PRESETS", "SetsStudyConfig", "add_cli", "load_preset", "load_set", "main"]
+
+PRESETS = ("quick", "default", "paper")
+PAPER_STEADY_STATE = {"x": [0.41, 354.98], "u": [298.68]}
+"""Paper Sec. 6.5: the optimum of eq. (ss_opt)."""
+
+
+@dataclass(frozen=True)
+class SetsStudyConfig:
+    """The invariant-set study; presets in ``studies/presets/sets/``."""
+
+    preset: str = "default"
+    """Preset name (recorded in the results)."""
+    cis: CISConfig = field(default_factory=CISConfig)
+    """Grid, inputs and margins of the cell computation."""
+    fit: FitConfig = field(default_factory=FitConfig)
+    """How the certified polytope is fitted."""
+    robust: bool = False
+    """Also compute the RCIS for ``|w| <= W`` (paper Sec. 6); it is fitted inside the CIS."""
+    params: CSTRParameters = field(default_factory=CSTRParameters)
+    """CSTR parameters (paper Table 1)."""
+    out: str = "results/sets"
+    """Output folder."""
+    figure: bool = True
+    """Draw ``sets.png``."""
+    progress: bool = False
+    """Show tqdm progress bars."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS and not self.preset.startswith("custom"):
+            raise ConfigError(
+                f"preset {self.preset!r} is not valid; choose one of: {', '.join(PRESETS)} "
+                "(or a name starting with 'custom')"
+            )
+
+
+def load_preset(preset: str) -> SetsStudyConfig:
+    """The config of ``studies/presets/sets/<preset>.json``."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    text = resources.files("studies").joinpath("presets", "sets", f"{preset}.json")
+    return from_dict(SetsStudyConfig, json.loads(text.read_text(encoding="utf-8")))
+
+
+def _get_or_compute(
+    path: Path,
+    model: CSTREnclosureModel,
+    cfg: SetsStudyConfig,
+    *,
+    robust: bool,
+    contained_in: Polytope | None,
+) -> tuple[InvariantSet, dict[str, Any]]:
+    mhash = model_hash(model.spec, model.to_dict(), robust)
+    extra = {"contained_in": contained_in.to_dict() if contained_in is not None else None}
+    chash = config_hash(mhash, cfg.cis, cfg.fit, extra)
+    status: dict[str, Any] = {"file": str(path), "config_hash": chash}
+    if path.exists():
+        try:
+            old = load_invariant_set(
+                path, expected_spec=model.spec, expected_model=model.to_dict(), robust=robust
+            )
+            if old.metadata.get("config_hash") == chash:
+                status["status"] = "reused"
+                return old, status
+            status["recompute_reason"] = "computed with other settings (config hash differs)"
+        except (CorruptFileError, SetMismatchError, FileNotFoundError) as e:
+            status["recompute_reason"] = f"{type(e).__name__}: {e}"
+        print(f"sets: recomputing {path.name}: {status['recompute_reason']}")
+    t0 = time.perf_counter()
+    s = compute_invariant_set(
+        model, cfg.cis, cfg.fit, robust=robust, contained_in=contained_in, progress=cfg.progress
+    )
+    s.metadata["config_hash"] = chash
+    s.metadata["preset"] = cfg.preset
+    s.save(path)
+    status["status"] = "computed"
+    status["seconds"] = time.perf_counter() - t0
+    return s, status
+
+
+def _steady_state(s: InvariantSet, params: CSTRParameters) -> dict[str, Any]:
+    from plantsim.economics import cstr_economic_steady_state  # CasADi: imported when needed
+
+    ss = cstr_economic_steady_state(s.polytope, params, s.spec)
+    return {
+        "x": ss.x.tolist(),
+        "u": ss.u.tolist(),
+        "objective": ss.objective,
+        "residual": ss.residual,
+        "max_violation": ss.max_violation,
+        "paper": PAPER_STEADY_STATE,
+        "abs_error_x": (np.abs(ss.x - PAPER_STEADY_STATE["x"])).tolist(),
+        "abs_error_u": (np.abs(ss.u - PAPER_STEADY_STATE["u"])).tolist(),
+    }
+
+
+def main(config: SetsStudyConfig | None = None) -> Path:
+    """Compute (or reuse) the CIS and, if ``config.robust``, the RCIS; write results; return the
+    output folder."""
+    cfg = config or SetsStudyConfig()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "config.json", to_dict(cfg))
+    model = CSTREnclosureModel(cfg.params, CSTR_SPEC)
+    summary: dict[str, Any] = {"preset": cfg.preset, "sets": {}}
+    cis, st = _get_or_compute(out / "cis.json", model, cfg, robust=False, contained_in=None)
+    summary["sets"]["cis"] = {**st, "stats": cis.metadata["stats"]}
+    sets = {"cis": cis}
+    if cfg.robust:
+        rcis, st = _get_or_compute(
+            out / "rcis.json", model, cfg, robust=True, contained_in=cis.polytope
+        )
+        summary["sets"]["rcis"] = {**st, "stats": rcis.metadata["stats"]}
+        sets["rcis"] = rcis
+    steady = {name: _steady_state(s, cfg.params) for name, s in sets.items()}
+    write_json_atomic(out / "steady_state.json", steady)
+    summary["steady_state"] = steady
+    if "rcis" in sets:
+        V = sets["rcis"].polytope.vertices()
+        summary["rcis_inside_cis"] = bool(np.all(cis.polytope.contains(V, tol=1e-9)))
+    if cfg.figure:
+        fig = plot_sets(sets, steady, cfg.params)
+        save_figure_atomic(fig, out / "sets.png", dpi=150, bbox_inches="tight")
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+        summary["figure"] = str(out / "sets.png")
+    write_json_atomic(out / "summary.json", summary)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Figure (paper Figs. 4 and 8)
+# ---------------------------------------------------------------------------------------------
+def plot_sets(sets: dict[str, InvariantSet], steady: dict[str, Any], params: CSTRParameters) -> Any:
+    """Constraints, cells, outer approximations, polytopes, steady-state curve and optimum."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    from plantsim.economics import cstr_steady_state_curve
+
+    cis = sets["cis"]
+    X = cis.spec.X
+    n_panels = 2 if "rcis" in sets else 1
+    fig, axes = plt.subplots(1, n_panels, figsize=(8.0 * n_panels, 6.8), squeeze=False)
+    extent = (X.low[0], X.high[0], X.low[1], X.high[1])
+    T = np.linspace(X.low[1] - 2.0, X.high[1] + 2.0, 200)
+    cA_ss, _ = cstr_steady_state_curve(T, params)
+    styles = {
+        "cis": {"fill": "#9ecae1", "line": "#08519c", "label": "CIS"},
+        "rcis": {"fill": "#fdae6b", "line": "#a63603", "label": "RCIS"},
+    }
+
+    def draw(ax: Any, names: list[str], title: str) -> None:
+        handles = []
+        for name in names:
+            s, st = sets[name], styles[name]
+            if s.outer is not None:
+                ax.contour(
+                    np.linspace(X.low[0], X.high[0], s.outer.shape[0]),
+                    np.linspace(X.low[1], X.high[1], s.outer.shape[1]),
+                    s.outer.T.astype(float),
+                    levels=[0.5],
+                    colors=[st["line"]],
+                    linestyles=":",
+                    linewidths=1.4,
+                )
+                handles.append(
+                    Line2D(
+                        [],
+                        [],
+                        color=st["line"],
+                        ls=":",
+                        label=f"{st['label']} outer approx. (cells not proven unsafe)",
+                    )
+                )
+            ax.imshow(
+                np.ma.masked_where(~s.inner.T, s.inner.T.astype(float)),
+                origin="lower",
+                extent=extent,
+                aspect="auto",
+                cmap=ListedColormap([st["fill"]]),
+                alpha=0.85,
+                interpolation="nearest",
+            )
+            handles.append(Patch(color=st["fill"], label=f"{st['label']} cells (inner)"))
+            V = s.polytope.vertices()
+            V = np.vstack([V, V[:1]])
+            frac = s.metadata["stats"]["polytope_fraction_of_inner"]
+            ax.plot(V[:, 0], V[:, 1], color=st["line"], lw=2.0)
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color=st["line"],
+                    lw=2.0,
+                    label=f"certified {st['label']} polytope ({100 * frac:.0f}% of cells)",
+                )
+            )
+        ax.add_patch(
+            plt.Rectangle((X.low[0], X.low[1]), X.width[0], X.width[1], fill=False, ec="k", lw=1.8)
+        )
+        handles.append(Patch(fill=False, ec="k", lw=1.8, label="physical constraints X"))
+        ax.plot(cA_ss, T, "k--", lw=1.2)
+        handles.append(Line2D([], [], color="k", ls="--", label="steady states (w = 0)"))
+        for name, marker in zip(names, ("*", "P"), strict=False):
+            ss = steady[name]
+            kw = {"marker": marker, "color": "gold", "mec": "k", "ls": "none"}
+            ax.plot(*ss["x"], ms=15, **kw)
+            label = (
+                f"economic optimum over {styles[name]['label']}: "
+                f"({ss['x'][0]:.3f}, {ss['x'][1]:.2f}), $T_c$ = {ss['u'][0]:.2f}"
+            )
+            handles.append(Line2D([], [], ms=12, label=label, **kw))
+        ax.set_xlim(X.low[0] - 0.03, X.high[0] + 0.03)
+        ax.set_ylim(X.low[1] - 0.4, X.high[1] + 0.4)
+        ax.set_xlabel("$c_A$ (mol/L)", fontsize=12)
+        ax.set_ylabel("$T$ (K)", fontsize=12)
+        ax.set_title(title, fontsize=12)
+        ax.tick_params(labelsize=11)
+        ax.legend(
+            handles=handles,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.13),
+            ncol=2,
+            fontsize=8.5,
+            frameon=False,
+        )
+
+    draw(axes[0, 0], ["cis"], "CIS of the CSTR (paper Fig. 4), $\\Delta t$ = 0.1 min")
+    if n_panels == 2:
+        draw(axes[0, 1], ["cis", "rcis"], "CIS and RCIS, $|w| \\leq [0.1, 2.0]$ (paper Fig. 8)")
+    fig.tight_layout(w_pad=3.0)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------------------------
+def _cli_compute(args: argparse.Namespace) -> int:
+    cfg = load_preset(args.preset)
+    changes: dict[str, Any] = {"robust": bool(args.robust), "progress": True}
+    if args.out:
+        changes["out"] = args.out
+    out = main(replace(cfg, **changes))
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    for name, s in summary["sets"].items():
+        st = s["stats"]
+        print(
+            f"{name}: {s['status']} -> {s['file']}; cells {100 * st['inner_fraction_of_X']:.1f}% "
+            f"of X, polytope {100 * st['polytope_fraction_of_inner']:.1f}% of the cells"
+        )
+    for name, ss in summary["steady_state"].items():
+        print(f"economic steady state over the {name}: x = {ss['x']}, u = {ss['u']}")
+    return 0
+
+
+def add_cli(subparsers: Any) -> None:
+    """Register ``sets compute [--robust] [--preset ...] [--out DIR]`` on ``subparsers``."""
+    sets = subparsers.add_parser("sets", help="invariant sets: CIS / RCIS of the CSTR")
+    sub = sets.add_subparsers(dest="sets_command", metavar="ACTION", required=True)
+    comp = sub.add_parser(
+        "compute", help="compute (or reuse) the CIS [and RCIS], their polytopes and figure"
+    )
+    comp.add_argument("--robust", action="store_true", help="also compute the RCIS")
+    comp.add_argument("--preset", choices=PRESETS, default="default", help="resolution preset")
+    comp.add_argument("--out", help="output folder (default results/sets)")
+    comp.set_defaults(func=_cli_compute)

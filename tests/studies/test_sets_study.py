@@ -1,0 +1,89 @@
+"""Tests of studies.sets_study: results, reuse by hash, recompute on corruption, the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plantsim.config import ConfigError, from_dict
+from plantsim.cstr import CSTR_SPEC, CSTRParameters
+from plantsim.invariance import SetMismatchError
+from studies.sets_study import SetsStudyConfig, add_cli, load_preset, load_set, main
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[SetsStudyConfig, Path]:
+    out = tmp_path_factory.mktemp("sets")
+    # smaller than the quick preset: this test is about files, reuse and recomputation
+    cfg = from_dict(
+        SetsStudyConfig,
+        {
+            "preset": "custom-test",
+            "cis": {"n_cells": [48, 48], "n_inputs": [21], "substeps": 3},
+            "fit": {"n_directions": 16, "regrow_steps": 0},
+            "robust": True,
+            "out": str(out),
+        },
+    )
+    return cfg, main(cfg)
+
+
+def test_outputs(quick_run: tuple[SetsStudyConfig, Path]) -> None:
+    cfg, out = quick_run
+    for name in ("cis.json", "cis.npz", "rcis.json", "rcis.npz", "sets.png", "config.json"):
+        assert (out / name).exists(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert {s["status"] for s in summary["sets"].values()} == {"computed"}
+    assert summary["rcis_inside_cis"] is True
+    ss = summary["steady_state"]["cis"]
+    assert abs(ss["x"][0] - 0.41) <= 0.01 and abs(ss["x"][1] - 354.98) <= 0.1
+    assert json.loads((out / "config.json").read_text())["preset"] == "custom-test"
+    cis = load_set(out / "cis.json", CSTR_SPEC, CSTRParameters())
+    rcis = load_set(out / "rcis.json", CSTR_SPEC, CSTRParameters(), robust=True)
+    assert rcis.robust and not cis.robust
+    assert np.all(cis.polytope.contains(rcis.polytope.vertices(), tol=1e-9))
+
+
+def test_reuse_and_recompute(quick_run: tuple[SetsStudyConfig, Path]) -> None:
+    cfg, out = quick_run
+    cfg = dataclasses.replace(cfg, figure=False)
+    main(cfg)
+    summary = json.loads((out / "summary.json").read_text())
+    assert [s["status"] for s in summary["sets"].values()] == ["reused", "reused"]
+    # a corrupt file is recomputed, never reused
+    (out / "rcis.npz").write_bytes(b"garbage")
+    main(cfg)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sets"]["cis"]["status"] == "reused"
+    assert summary["sets"]["rcis"]["status"] == "computed"
+    assert "CorruptFileError" in summary["sets"]["rcis"]["recompute_reason"]
+    # a set for other parameters in the folder is recomputed, and loading it strictly fails
+    other = dataclasses.replace(cfg, params=CSTRParameters(UA=4.9e4), robust=False)
+    main(other)
+    summary = json.loads((out / "summary.json").read_text())
+    assert "SetMismatchError" in summary["sets"]["cis"]["recompute_reason"]
+    with pytest.raises(SetMismatchError):
+        load_set(out / "cis.json", CSTR_SPEC, CSTRParameters())
+
+
+def test_cli_registration() -> None:
+    parser = argparse.ArgumentParser(prog="plantsim")
+    add_cli(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["sets", "compute", "--robust", "--preset", "quick", "--out", "x"])
+    assert args.robust and args.preset == "quick" and args.out == "x" and callable(args.func)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["sets", "compute", "--preset", "huge"])
+
+
+def test_presets_and_config_errors() -> None:
+    for name in ("quick", "default", "paper"):
+        assert load_preset(name).preset == name
+    with pytest.raises(ConfigError, match="unknown preset"):
+        load_preset("huge")
+    with pytest.raises(ConfigError):
+        SetsStudyConfig(preset="nope")
