@@ -23,6 +23,7 @@ fmu: $(FMU)
 
 demo: $(FMU)
 	$(VENV)/bin/plantsim demo
+	$(VENV)/bin/plantsim sets compute --robust
 
 test: $(FMU)
 	$(VPY) -m pytest
