@@ -24,6 +24,8 @@ fmu: $(FMU)
 demo: $(FMU)
 	$(VENV)/bin/plantsim demo
 	$(VENV)/bin/plantsim sets compute --robust
+	$(VENV)/bin/plantsim study offline-training --preset quick
+	$(VENV)/bin/plantsim study sampling-efficiency --preset quick
 
 test: $(FMU)
 	$(VPY) -m pytest

@@ -55,9 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--steps", type=_positive_int, help="sampling periods per run (default 50)")
     demo.set_defaults(func=_demo)
 
-    from studies import sets_study
+    from studies import offline_training, sampling_efficiency, sets_study
 
     sets_study.add_cli(sub)
+    study = sub.add_parser("study", help="the paper's studies (tables, figures, results.json)")
+    studies = study.add_subparsers(dest="study", metavar="STUDY", required=True)
+    offline_training.add_cli(studies)
+    sampling_efficiency.add_cli(studies)
     return parser
 
 

@@ -1,0 +1,477 @@
+"""CIS-enhanced PPO: a thin layer over stable-baselines3 PPO (paper Sec. 3.1, 5.2).
+
+The CIS enters through the environment only (:mod:`plantsim.envs`: initial states, reward, state
+reset); the algorithm is SB3's PPO unchanged, as the paper stresses. This module fixes the paper's
+hyperparameters as a preset (:class:`PPOConfig`), trains, saves and loads, adapts the policy to the
+:class:`~controllers.base.Controller` protocol, and offers :meth:`CISPPO.update` — one PPO update
+from a handful of ``(x, u, r, x̂')`` tuples, which is what the Safety Supervisor's online retraining
+needs (paper Sec. 3.2) — so the same policy object is trained offline and updated online.
+
+Reward scale (a documented part of the preset). The paper's rewards are ``10,000 / -1,000``
+(eq. 28). SB3 PPO fed those raw values learned nothing in 1,000 episodes (measured, DESIGN.md; a
+likely reason, not verified: returns of order 1e6 give a value loss of order 1e12, and the global
+gradient-norm clip then shrinks the policy's share of the gradient to almost nothing), while the
+same run with return-based reward normalization learned. So the agent sees
+``r / sqrt(Var[discounted return] + 1e-8)`` — the arithmetic of SB3's
+``VecNormalize(norm_obs=False, norm_reward=True)``, in the leaner :class:`RewardNormalizer`; running
+statistics, saved with the agent as JSON. The reward *definition* stays the paper's and the
+training curves report the unscaled episode score. Observations are not normalized: the env already
+maps X onto ``[-1, 1]``, so the policy is a fixed function of the state (no running statistics
+needed to act).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from numpy.typing import ArrayLike, NDArray
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.envs import scale_action, scale_state, unscale_action
+from plantsim.io import CorruptFileError, read_json, write_bytes_atomic, write_json_atomic
+from plantsim.spec import PlantSpec
+
+__all__ = ["PPOConfig", "CISPPO", "PPOController", "RewardNormalizer", "unchecked_distributions"]
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters; the defaults are the paper's (Sec. 5.2) plus documented choices.
+
+    Episodes and updates are counted in episodes of ``episode_steps`` steps; one update follows
+    every ``n_envs`` episodes, which run side by side (``n_steps = episode_steps``).
+    """
+
+    episodes: int = 10_000
+    """Training episodes (paper: 10,000; the sampling-efficiency study goes to 50,000)."""
+    episode_steps: int = 200
+    """Steps per episode (paper: 200); must equal the env's ``episode_steps``."""
+    n_envs: int = 10
+    """Episodes per update (paper: "batch size of 10 episodes"), run as parallel instances."""
+    learning_rate: float = 1e-4
+    """Adam step size, constant (paper: 1e-4). Constant, so training k episodes is exactly the
+    first k episodes of a longer run (the sampling-efficiency study's checkpoints rely on it)."""
+    gamma: float = 0.99
+    """Discount factor (paper: 0.99)."""
+    batch_size: int = 500
+    """Minibatch size (not in the paper). 500 = 4 minibatches per 2,000-step update: measured here
+    to learn (after 2,000 episodes, 5 seeds: 2.1% failures with CIS vs 35.7% without) at a fraction
+    of the cost of SB3's default 64 (31 minibatches per update)."""
+    n_epochs: int = 10
+    """Passes over each update's data (SB3 default; not in the paper)."""
+    gae_lambda: float = 0.95
+    """GAE parameter (SB3 default; not in the paper)."""
+    clip_range: float = 0.2
+    """PPO clip parameter (SB3 default and the PPO paper's; not in the paper)."""
+    ent_coef: float = 0.0
+    """Entropy bonus (SB3 default)."""
+    vf_coef: float = 0.5
+    """Value-loss weight (SB3 default)."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip (SB3 default)."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layers of the separate policy and value MLPs (SB3 default, tanh)."""
+    normalize_reward: bool = True
+    """Scale rewards by the running std of the discounted return (see module docstring)."""
+    seed: int = 0
+    """Seed of torch, numpy's global generator (SB3 minibatch shuffling) and the env instances."""
+
+    def __post_init__(self) -> None:
+        positive = ("episodes", "episode_steps", "n_envs", "batch_size", "n_epochs")
+        for name in positive:
+            v = getattr(self, name)
+            if v < 1:
+                raise ConfigError(f"PPOConfig.{name} must be >= 1, got {v}")
+        if self.episodes % self.n_envs:
+            raise ConfigError(
+                f"PPOConfig.episodes = {self.episodes} must be a multiple of "
+                f"n_envs = {self.n_envs} "
+                "(one update per n_envs episodes)"
+            )
+        if not (self.learning_rate > 0 and 0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
+            raise ConfigError(
+                f"PPOConfig needs learning_rate > 0, 0 < gamma <= 1, 0 <= gae_lambda <= 1; got "
+                f"{self.learning_rate}, {self.gamma}, {self.gae_lambda}"
+            )
+        if self.seed < 0:
+            raise ConfigError(f"PPOConfig.seed must be >= 0, got {self.seed}")
+
+    @property
+    def steps_per_update(self) -> int:
+        """Environment steps between two updates (``n_envs * episode_steps``; paper: 2,000)."""
+        return self.n_envs * self.episode_steps
+
+    @property
+    def total_steps(self) -> int:
+        """Environment steps of the whole training (paper: 2,000,000)."""
+        return self.episodes * self.episode_steps
+
+
+class RewardNormalizer(VecEnvWrapper):
+    """SB3 ``VecNormalize(norm_obs=False, norm_reward=True)``, bit for bit, at a third of its cost.
+
+    Keeps the running mean/variance of the discounted return ``R <- γ R + r`` (reset at episode
+    ends) with SB3's parallel-variance update and scales rewards by ``1 / sqrt(Var[R] + 1e-8)``,
+    clipped to ±10. Same arithmetic in the same order as SB3 (tested: identical trained weights);
+    it only skips VecNormalize's per-step deep copies of observations it does not normalize.
+    """
+
+    epsilon = 1e-8
+    clip_reward = 10.0
+
+    def __init__(self, venv: VecEnv, gamma: float) -> None:
+        super().__init__(venv)
+        self.gamma = gamma
+        self.ret_rms = RunningMeanStd(shape=())
+        self.returns = np.zeros(self.num_envs)
+
+    def reset(self) -> Any:
+        self.returns = np.zeros(self.num_envs)
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.returns = self.returns * self.gamma + rewards
+        self._update(self.returns)
+        scaled = np.clip(
+            rewards / np.sqrt(self.ret_rms.var + self.epsilon), -self.clip_reward, self.clip_reward
+        ).astype(np.float32)
+        self.returns[dones] = 0
+        return obs, scaled, dones, infos
+
+    def _update(self, arr: NDArray[np.float64]) -> None:
+        # RunningMeanStd.update without np.mean/np.var's dispatch overhead (same operations)
+        rms, n = self.ret_rms, arr.shape[0]
+        batch_mean = np.add.reduce(arr) / n
+        x = arr - batch_mean
+        batch_var = np.add.reduce(x * x) / n
+        delta = batch_mean - rms.mean
+        tot = rms.count + n
+        rms.mean = rms.mean + delta * n / tot
+        m_2 = rms.var * rms.count + batch_var * n + np.square(delta) * rms.count * n / tot
+        rms.var = m_2 / tot
+        rms.count = n + rms.count
+
+
+class _EpisodeScores(BaseCallback):
+    """Collects the unscaled score of every finished episode from ``info["episode"]``."""
+
+    def __init__(self, sink: list[float], on_episodes: Callable[[int], None] | None) -> None:
+        super().__init__()
+        self.sink, self.on_episodes = sink, on_episodes
+
+    def _on_step(self) -> bool:
+        new = 0
+        for info in self.locals["infos"]:
+            ep = info.get("episode")
+            if ep is not None:
+                self.sink.append(float(ep["r"]))
+                new += 1
+        if new and self.on_episodes is not None:
+            self.on_episodes(new)
+        return True
+
+
+class CISPPO:
+    """An SB3 PPO agent on a CIS environment, trained in episodes.
+
+    Args:
+        venv: the training environments (``CISVecEnv`` or a ``DummyVecEnv`` of ``CISEnv``) with
+            ``config.n_envs`` instances; None for an agent that only acts or updates online.
+        spec: the plant spec (for scaling states and inputs).
+        config: hyperparameters.
+
+    Example (training in chunks is the same as training at once, for a constant learning rate):
+        agent = CISPPO(CISVecEnv(cstr_batch(10), cis), CSTR_SPEC, PPOConfig(episodes=1000))
+        agent.train(500); agent.train(500)   # == agent.train(1000)
+    """
+
+    def __init__(self, venv: VecEnv | None, spec: PlantSpec, config: PPOConfig | None = None):
+        self.spec = spec
+        self.config = cfg = config or PPOConfig()
+        self.episode_scores: list[float] = []
+        """Unscaled score of every training episode so far, in order."""
+        self._venv: VecEnv | None = None
+        if venv is not None:
+            if venv.num_envs != cfg.n_envs:
+                raise ConfigError(
+                    f"the env has {venv.num_envs} instances but PPOConfig.n_envs = {cfg.n_envs}"
+                )
+            self._venv = RewardNormalizer(venv, cfg.gamma) if cfg.normalize_reward else venv
+            venv.seed(cfg.seed)
+        self.model = PPO(
+            "MlpPolicy",
+            self._venv,  # type: ignore[arg-type]  # None is fine for an acting-only agent
+            learning_rate=cfg.learning_rate,
+            n_steps=cfg.episode_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            ent_coef=cfg.ent_coef,
+            vf_coef=cfg.vf_coef,
+            max_grad_norm=cfg.max_grad_norm,
+            policy_kwargs={"net_arch": list(cfg.net_arch)},
+            seed=cfg.seed,
+            device="cpu",
+            verbose=0,
+            _init_setup_model=venv is not None,
+        )
+        if venv is None:
+            self._setup_without_env()
+        self._ret_rms = RunningMeanStd(shape=())
+        """Reward-scale statistics for online updates without a training env (see load)."""
+        self._episodes_done = 0
+        # SB3 draws from the global torch/numpy generators; each agent keeps its own streams, so
+        # agents built or trained in any interleaving in one process give the same numbers.
+        self._rng = _capture_rng()
+
+    def _setup_without_env(self) -> None:
+        import gymnasium as gym
+
+        m = self.model
+        m.observation_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_x,), np.float32)
+        m.action_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_u,), np.float32)
+        m.n_envs = 1
+        m._setup_model()
+
+    # -- training -------------------------------------------------------------------------------
+    @property
+    def episodes_done(self) -> int:
+        """Training episodes so far."""
+        return self._episodes_done
+
+    def train(self, episodes: int, on_episodes: Callable[[int], None] | None = None) -> list[float]:
+        """Train ``episodes`` more episodes (a multiple of ``n_envs``); returns their scores.
+
+        Consecutive calls continue one run exactly (no env reset, same random streams).
+
+        Args:
+            episodes: how many episodes to add.
+            on_episodes: called with the number of newly finished episodes (progress display).
+        """
+        if self._venv is None:
+            raise RuntimeError("this agent has no training environment (loaded for acting only)")
+        if episodes < 0 or episodes % self.config.n_envs:
+            raise ConfigError(
+                f"episodes must be a non-negative multiple of n_envs = {self.config.n_envs}, "
+                f"got {episodes}"
+            )
+        if episodes == 0:
+            return []
+        start = len(self.episode_scores)
+        th.set_num_threads(1)
+        outside = _capture_rng()
+        _restore_rng(self._rng)
+        try:
+            with unchecked_distributions():
+                self.model.learn(
+                    total_timesteps=episodes * self.config.episode_steps,
+                    callback=_EpisodeScores(self.episode_scores, on_episodes),
+                    reset_num_timesteps=self._episodes_done == 0,
+                )
+        finally:
+            self._rng = _capture_rng()
+            _restore_rng(outside)
+        self._episodes_done += episodes
+        return self.episode_scores[start:]
+
+    # -- acting ---------------------------------------------------------------------------------
+    def act_batch(self, x: ArrayLike) -> NDArray[np.float64]:
+        """Deterministic inputs ``u`` ``(n, n_u)`` for states ``x`` ``(n, n_x)``, physical units."""
+        obs = scale_state(np.asarray(x, dtype=np.float64).reshape(-1, self.spec.n_x), self.spec.X)
+        with th.no_grad():
+            a = self.model.policy._predict(th.as_tensor(obs), deterministic=True).numpy()
+        return unscale_action(a, self.spec.U)
+
+    def as_controller(self) -> PPOController:
+        """This policy as a :class:`~controllers.base.Controller` (deterministic action)."""
+        return PPOController(self)
+
+    # -- online update (Safety Supervisor, paper Sec. 3.2) ----------------------------------------
+    def reward_scale(self) -> float:
+        """The factor the agent's rewards are multiplied by (1 without reward normalization)."""
+        if not self.config.normalize_reward:
+            return 1.0
+        rms = self._venv.ret_rms if isinstance(self._venv, RewardNormalizer) else self._ret_rms
+        return float(1.0 / np.sqrt(rms.var + 1e-8))
+
+    def update(
+        self,
+        x: ArrayLike,
+        u: ArrayLike,
+        r: ArrayLike,
+        x_next: ArrayLike,
+        *,
+        n_epochs: int | None = None,
+    ) -> dict[str, float]:
+        """One PPO update from ``k`` one-step tuples ``(x, u, r, x̂')`` (paper Sec. 3.2).
+
+        Each tuple is its own one-step segment: its advantage is ``r + γ V(x_next) - V(x)`` (the
+        reward scaled as in training), then SB3's PPO loss is applied for ``n_epochs`` passes —
+        the unchanged PPO objective, as the paper stresses. Advantages are *not* normalized here:
+        a handful of tuples, possibly all alike (the same ``x`` retried), would normalize to zero.
+
+        Args:
+            x: states ``(k, n_x)``.
+            u: inputs ``(k, n_u)`` in physical units.
+            r: unscaled rewards ``(k,)`` (paper eq. 28).
+            x_next: the state each tuple continues from ``(k, n_x)``: ``x̂'``, or ``x`` itself
+                when the paper's state reset applies (``x̂' ∉ R``), as in the training env.
+            n_epochs: passes over the tuples (``config.n_epochs`` if None).
+
+        Returns:
+            SB3's training statistics of this update (losses, approx. KL).
+        """
+        spec = self.spec
+        xa = np.asarray(x, dtype=np.float64).reshape(-1, spec.n_x)
+        k = len(xa)
+        obs = scale_state(xa, spec.X)
+        act = scale_action(u, spec.U)
+        rew = np.asarray(r, dtype=np.float64).reshape(k) * self.reward_scale()
+        obs_next = scale_state(np.asarray(x_next, dtype=np.float64).reshape(k, spec.n_x), spec.X)
+        m = self.model
+        buf = RolloutBuffer(
+            1,
+            m.observation_space,
+            m.action_space,
+            device="cpu",
+            gamma=m.gamma,
+            gae_lambda=m.gae_lambda,
+            n_envs=k,
+        )
+        with th.no_grad():
+            values, log_prob, _ = m.policy.evaluate_actions(th.as_tensor(obs), th.as_tensor(act))
+            last_values = m.policy.predict_values(th.as_tensor(obs_next))
+        buf.add(obs, act, rew.astype(np.float32), np.ones(k, dtype=np.float32), values, log_prob)
+        buf.compute_returns_and_advantage(last_values=last_values, dones=np.zeros(k))
+        saved = (m.rollout_buffer, m.n_epochs, m.normalize_advantage)
+        if getattr(m, "_logger", None) is None:
+            m.set_logger(configure(None, []))
+        outside = _capture_rng()
+        _restore_rng(self._rng)
+        try:
+            m.rollout_buffer, m.n_epochs = buf, n_epochs or self.config.n_epochs
+            m.normalize_advantage = False
+            with unchecked_distributions():
+                m.train()
+        finally:
+            m.rollout_buffer, m.n_epochs, m.normalize_advantage = saved
+            self._rng = _capture_rng()
+            _restore_rng(outside)
+        return {k_: float(v) for k_, v in m.logger.name_to_value.items() if k_.startswith("train/")}
+
+    # -- persistence ------------------------------------------------------------------------------
+    def save(self, folder: str | os.PathLike[str]) -> Path:
+        """Write ``policy.zip`` (SB3) and ``agent.json`` (config, spec, reward statistics).
+
+        Both atomically; ``agent.json`` is written last, so its presence marks a complete save.
+        """
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = out / ".policy.partial.zip"
+        self.model.save(tmp, exclude=["env", "_vec_normalize_env"])
+        write_bytes_atomic(out / "policy.zip", tmp.read_bytes())
+        tmp.unlink()
+        rms = self._venv.ret_rms if isinstance(self._venv, RewardNormalizer) else self._ret_rms
+        write_json_atomic(
+            out / "agent.json",
+            {
+                "config": to_dict(self.config),
+                "spec": self.spec.to_dict(),
+                "episodes_done": self._episodes_done,
+                "reward_rms": {"mean": float(rms.mean), "var": float(rms.var), "count": rms.count},
+            },
+        )
+        return out
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike[str], spec: PlantSpec) -> CISPPO:
+        """An agent saved by :meth:`save`, ready to act and to :meth:`update` (no training env).
+
+        Raises:
+            CorruptFileError: ``agent.json`` or ``policy.zip`` is missing, truncated or corrupt.
+            ConfigError: the agent was trained for a different plant.
+        """
+        src = Path(folder)
+        try:
+            meta = read_json(src / "agent.json")
+        except FileNotFoundError as e:
+            raise CorruptFileError(f"{src} holds no complete saved agent (agent.json)") from e
+        if meta.get("spec", {}).get("name") != spec.name:
+            raise ConfigError(
+                f"the agent in {src} was trained for plant {meta.get('spec', {}).get('name')!r}, "
+                f"not {spec.name!r}"
+            )
+        agent = cls(None, spec, from_dict(PPOConfig, meta["config"]))
+        try:
+            agent.model.set_parameters(str(src / "policy.zip"), exact_match=True, device="cpu")
+        except Exception as e:  # zip/torch errors: the file is not a complete policy
+            raise CorruptFileError(f"{src / 'policy.zip'} cannot be read: {e}") from e
+        agent._ret_rms.mean = np.float64(meta["reward_rms"]["mean"])
+        agent._ret_rms.var = np.float64(meta["reward_rms"]["var"])
+        agent._ret_rms.count = meta["reward_rms"]["count"]
+        agent._episodes_done = int(meta["episodes_done"])
+        return agent
+
+    def parameters_digest(self) -> str:
+        """A hash of the policy's parameters (to check that two runs are bit-identical)."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for name, p in sorted(self.model.policy.state_dict().items()):
+            h.update(name.encode())
+            h.update(p.detach().cpu().numpy().tobytes())
+        return h.hexdigest()
+
+
+@contextmanager
+def unchecked_distributions() -> Iterator[None]:
+    """Turn off torch.distributions' argument checks while inside (restored after).
+
+    The checks only raise on invalid parameters and never change a value; skipping them takes
+    about a fifth off each policy forward pass (measured here), in rollouts and updates alike.
+    """
+    old = th.distributions.Distribution._validate_args
+    th.distributions.Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        th.distributions.Distribution.set_default_validate_args(old)
+
+
+# SB3 itself uses numpy's legacy global generator (minibatch shuffling), hence the noqa below.
+def _capture_rng() -> tuple[Any, Any, Any]:
+    return th.get_rng_state(), np.random.get_state(), random.getstate()  # noqa: NPY002
+
+
+def _restore_rng(state: tuple[Any, Any, Any]) -> None:
+    th.set_rng_state(state[0])
+    np.random.set_state(state[1])  # noqa: NPY002
+    random.setstate(state[2])
+
+
+class PPOController:
+    """A trained :class:`CISPPO` policy as a ``Controller``: ``act(x) -> u`` (deterministic)."""
+
+    def __init__(self, agent: CISPPO) -> None:
+        self.agent = agent
+
+    def act(self, x: ArrayLike) -> NDArray[np.float64]:
+        """Input ``u`` ``(n_u,)`` in ``U`` for state ``x`` ``(n_x,)``."""
+        return self.agent.act_batch(np.asarray(x, dtype=np.float64).reshape(1, -1))[0]

@@ -1,0 +1,468 @@
+"""Training environments for CIS-enhanced RL (paper Sec. 3.1): one gymnasium env and a fast VecEnv.
+
+Both environments wrap a plant (here: the *model* used for offline training, ``w = 0``) together
+with a safe set ``S`` (the CIS polytope ``R``, or any object with ``contains(x)`` and
+``sample(rng, n)``) and implement the paper's three ways of using the CIS, each a separate option of
+:class:`EnvConfig`:
+
+* **initial-state sampling** (``initial_states``): ``x̂_0`` uniform in ``S`` or in the box ``X``;
+* **reward** (``reward_set``): ``r = r1(x̂, u, x̂')`` if ``x̂' ∈`` the reward set, else ``r2``
+  (paper eq. 28: ``r1 = 10,000``, ``r2 = -1,000``). ``r1`` is a pluggable :class:`StageReward`,
+  so the later objectives (set-point, economic, zone) replace the constant;
+* **state reset** (``state_reset``): when ``x̂'`` leaves the reset set, the state returns to ``x̂``
+  and the episode goes on.
+
+"RL without CIS" (paper Sec. 5.4) is :meth:`EnvConfig.without_cis`: all three use ``X``.
+
+Scaling (a documented contract shared with :mod:`controllers.ppo` and the evaluation):
+
+* observation ``o = 2 (x - X.low) / (X.high - X.low) - 1`` (float32): ``o ∈ [-1, 1]`` exactly when
+  ``x ∈ X``; see :func:`scale_state`;
+* action ``a ∈ [-1, 1]`` maps linearly onto ``U``: ``u = U.low + (a + 1) / 2 (U.high - U.low)``,
+  after clipping ``a`` to ``[-1, 1]``; see :func:`unscale_action`.
+
+Episodes last ``episode_steps`` (200) steps and end by *truncation*. ``info`` carries the unscaled
+state ``x`` (after any reset), the prediction ``x_pred`` (= ``x̂'`` before any reset), the input
+``u``, ``left_set`` (``x̂' ∉ S``) and ``state_reset`` (the reset was applied).
+
+:class:`CISVecEnv` steps ``n`` instances of a :class:`~plantsim.plant.BatchPlant` at once and
+gives exactly the transitions of ``n`` :class:`CISEnv` with seeds ``seed, seed + 1, ...`` (the
+convention of stable-baselines3's ``DummyVecEnv``), tested in ``tests/plantsim/test_envs.py``.
+
+Example:
+    >>> from plantsim.spec import Box
+    >>> cfg = EnvConfig.without_cis()
+    >>> (cfg.initial_states, cfg.reward_set, cfg.state_reset)
+    ('box', 'box', 'box')
+    >>> unscale_action([-1.0, 0.0, 1.0], Box((285.0,), (315.0,))).ravel()
+    array([285., 300., 315.])
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from numpy.typing import ArrayLike, NDArray
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from plantsim.config import ConfigError
+from plantsim.plant import BatchPlant, Plant
+from plantsim.spec import Box, PlantSpec
+
+__all__ = [
+    "CISEnv",
+    "CISVecEnv",
+    "ConstantReward",
+    "EnvConfig",
+    "SafeSet",
+    "StageReward",
+    "scale_state",
+    "unscale_action",
+    "scale_action",
+]
+
+_SET_CHOICES = ("safe", "box")
+_RESET_CHOICES = ("safe", "box", "none")
+# Initial states are drawn from the set in blocks of this many per instance (one set.sample call,
+# e.g. one bounding-box LP of a Polytope, per block instead of per episode). Single and vector
+# envs draw the same blocks from the same generator, so they see the same initial states.
+_SAMPLE_BLOCK = 64
+
+
+@runtime_checkable
+class SafeSet(Protocol):
+    """What an environment needs of a safe set (a :class:`~plantsim.sets.Polytope` or a ``Box``)."""
+
+    def contains(self, x: ArrayLike, tol: float = 0.0) -> Any:
+        """Bool per point for a batch ``(n, n_x)``."""
+        ...
+
+    def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+        """``n`` points uniform in the set, shape ``(n, n_x)``."""
+        ...
+
+
+@runtime_checkable
+class StageReward(Protocol):
+    """``r1`` of paper eq. (9): the reward of a step whose prediction stays in the reward set.
+
+    Called batch-first: ``x`` and ``x_next`` of shape ``(n, n_x)``, ``u`` of shape ``(n, n_u)``
+    (unscaled, physical units); returns shape ``(n,)``.
+    """
+
+    def __call__(
+        self, x: NDArray[np.float64], u: NDArray[np.float64], x_next: NDArray[np.float64]
+    ) -> NDArray[np.float64]: ...
+
+
+@dataclass(frozen=True)
+class ConstantReward:
+    """The constant ``r1`` of paper eq. (28)."""
+
+    value: float = 10_000.0
+    """Reward per step while the prediction stays in the reward set (score units per step)."""
+
+    def __call__(
+        self, x: NDArray[np.float64], u: NDArray[np.float64], x_next: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        return np.full(len(x), self.value)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings of :class:`CISEnv` / :class:`CISVecEnv`; defaults: the paper's with-CIS setup.
+
+    Example:
+        >>> try:
+        ...     EnvConfig(reward_set="cis")
+        ... except ConfigError as e:
+        ...     print(e)
+        EnvConfig.reward_set = 'cis' is not valid; choose one of: safe, box
+    """
+
+    episode_steps: int = 200
+    """Steps per episode (paper Sec. 5.2); an episode ends by truncation after this many."""
+    r1: float = 10_000.0
+    """Constant reward inside the reward set (paper eq. 28), used when no ``StageReward`` given."""
+    r2: float = -1_000.0
+    """Reward when the prediction leaves the reward set (paper eq. 28)."""
+    initial_states: str = "safe"
+    """Where ``x̂_0`` is sampled uniformly: ``"safe"`` (S, paper Sec. 3.1) or ``"box"`` (X)."""
+    reward_set: str = "safe"
+    """The set whose membership of ``x̂'`` earns ``r1``: ``"safe"`` (S) or ``"box"`` (X)."""
+    state_reset: str = "safe"
+    """Reset ``x̂' := x̂`` when ``x̂'`` leaves ``"safe"`` (S) or ``"box"`` (X); ``"none"``: no
+    reset, the episode *terminates* when ``x̂'`` leaves X (its last observation is clipped to the
+    observation space; ``info["x"]`` keeps the true state)."""
+
+    def __post_init__(self) -> None:
+        if self.episode_steps < 1:
+            raise ConfigError(f"EnvConfig.episode_steps must be >= 1, got {self.episode_steps}")
+        if not self.r1 > self.r2:
+            raise ConfigError(
+                f"EnvConfig needs r1 > r2 (paper Sec. 3.1), got r1 = {self.r1}, r2 = {self.r2}"
+            )
+        for name, choices in (
+            ("initial_states", _SET_CHOICES),
+            ("reward_set", _SET_CHOICES),
+            ("state_reset", _RESET_CHOICES),
+        ):
+            v = getattr(self, name)
+            if v not in choices:
+                raise ConfigError(
+                    f"EnvConfig.{name} = {v!r} is not valid; choose one of: {', '.join(choices)}"
+                )
+
+    @classmethod
+    def without_cis(cls, **kw: Any) -> EnvConfig:
+        """RL without CIS (paper Sec. 5.4): sampling, reward and reset all on the box X."""
+        return cls(**{"initial_states": "box", "reward_set": "box", "state_reset": "box", **kw})
+
+    @property
+    def max_score(self) -> float:
+        """Highest possible episode score with the constant ``r1`` (``200 × 10,000 = 2e6``)."""
+        return self.episode_steps * self.r1
+
+
+def scale_state(x: ArrayLike, X: Box) -> NDArray[np.float32]:
+    """Observation of state ``x``: ``X`` maps affinely onto ``[-1, 1]^n_x`` (float32)."""
+    xa = np.asarray(x, dtype=np.float64)
+    return (2.0 * (xa - X.lo) / X.width - 1.0).astype(np.float32)
+
+
+def unscale_action(a: ArrayLike, U: Box) -> NDArray[np.float64]:
+    """Input ``u`` (float64, ``(n, n_u)``) for actions ``a`` in ``[-1, 1]`` (clipped first)."""
+    aa = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0).reshape(-1, U.dim)
+    return U.lo + 0.5 * (aa + 1.0) * U.width
+
+
+def scale_action(u: ArrayLike, U: Box) -> NDArray[np.float32]:
+    """Inverse of :func:`unscale_action` on ``U``: the action in ``[-1, 1]`` that gives ``u``."""
+    ua = np.asarray(u, dtype=np.float64).reshape(-1, U.dim)
+    return (2.0 * (ua - U.lo) / U.width - 1.0).astype(np.float32)
+
+
+class _InitialStates:
+    """Initial states drawn from ``region`` with ``rng`` in blocks (see ``_SAMPLE_BLOCK``)."""
+
+    def __init__(self, region: SafeSet | Box, rng: np.random.Generator) -> None:
+        self._region, self._rng = region, rng
+        self._block: NDArray[np.float64] = np.empty((0, 0))
+        self._i = 0
+
+    def next(self) -> NDArray[np.float64]:
+        if self._i >= len(self._block):
+            self._block = np.asarray(self._region.sample(self._rng, _SAMPLE_BLOCK), np.float64)
+            self._i = 0
+        x0 = self._block[self._i].copy()
+        self._i += 1
+        return x0
+
+
+class _Rules:
+    """The paper's reward and state-reset rules on batches (shared by both environments)."""
+
+    def __init__(
+        self,
+        spec: PlantSpec,
+        safe_set: SafeSet,
+        config: EnvConfig,
+        reward_in: StageReward | None,
+    ) -> None:
+        self.spec, self.S, self.cfg = spec, safe_set, config
+        self.X = spec.X
+        self.reward_in: StageReward = reward_in or ConstantReward(config.r1)
+        pick = {"safe": safe_set, "box": spec.X}
+        self.init_region = pick[config.initial_states]
+        self.reward_region = pick[config.reward_set]
+        self.reset_region = pick.get(config.state_reset)
+        self._check_set()
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (spec.n_x,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (spec.n_u,), np.float32)
+
+    def _check_set(self) -> None:
+        # Fail fast on a set of the wrong dimension or one that reaches outside X (paper: R ⊆ X).
+        try:
+            pts = np.asarray(self.S.sample(np.random.default_rng(0), 256), dtype=np.float64)
+        except Exception as e:  # any failure to sample is a configuration problem
+            raise ConfigError(f"cannot sample the safe set {self.S!r}: {e}") from e
+        if pts.ndim != 2 or pts.shape[1] != self.spec.n_x:
+            raise ConfigError(
+                f"the safe set has dimension {pts.shape[-1]}, but plant {self.spec.name!r} "
+                f"has {self.spec.n_x} states {self.spec.state_names}"
+            )
+        if not np.all(self.X.contains(pts, tol=1e-9)):
+            raise ConfigError(
+                f"the safe set is not inside the state box X = {self.X.to_dict()} of plant "
+                f"{self.spec.name!r}"
+            )
+
+    def apply(
+        self, x: NDArray[np.float64], u: NDArray[np.float64], x_pred: NDArray[np.float64]
+    ) -> tuple[
+        NDArray[np.float64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+    ]:
+        """Batch rule: returns ``(reward, x_next, left_set, state_reset, terminated)``."""
+        inside: dict[int, NDArray[np.bool_]] = {}  # one membership test per distinct set
+
+        def contains(region: Any) -> NDArray[np.bool_]:
+            key = id(region)
+            if key not in inside:
+                inside[key] = np.asarray(region.contains(x_pred), dtype=bool)
+            return inside[key]
+
+        # paper eq. (9)/(28): r1 if x̂' in the reward set, else r2
+        reward = np.where(contains(self.reward_region), self.reward_in(x, u, x_pred), self.cfg.r2)
+        left = ~contains(self.S)
+        if self.reset_region is None:
+            reset = np.zeros(len(x), dtype=bool)
+            terminated = ~contains(self.X)
+            x_next = x_pred
+        else:
+            # state reset, paper Sec. 3.1: x̂' := x̂ when x̂' leaves the reset set
+            reset = ~contains(self.reset_region)
+            terminated = np.zeros(len(x), dtype=bool)
+            x_next = np.where(reset[:, None], x, x_pred)
+        return reward.astype(np.float64), x_next, left, reset, terminated
+
+    def obs(self, x: NDArray[np.float64]) -> NDArray[np.float32]:
+        # Clipping only matters for state_reset="none" (a terminal state outside X).
+        return np.clip(scale_state(x, self.X), -1.0, 1.0)
+
+
+class CISEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """One plant as a gymnasium environment with the paper's CIS options (see module docstring).
+
+    Args:
+        plant: the plant (offline: the model with ``w = 0``); stepped with ``w = None``.
+        safe_set: the set S (the CIS polytope, or ``spec.X`` for RL without CIS).
+        config: options; the paper's with-CIS setup by default.
+        reward_in: ``r1`` as a function; ``ConstantReward(config.r1)`` if None.
+
+    ``reset(options={"x0": x0})`` starts from a given state instead of a sampled one.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(
+        self,
+        plant: Plant,
+        safe_set: SafeSet,
+        config: EnvConfig | None = None,
+        reward_in: StageReward | None = None,
+    ) -> None:
+        super().__init__()
+        self.plant = plant
+        self.config = config or EnvConfig()
+        self._rules = _Rules(plant.spec, safe_set, self.config, reward_in)
+        self.observation_space = self._rules.observation_space
+        self.action_space = self._rules.action_space
+        self._sampler: _InitialStates | None = None
+        self._x = np.zeros(plant.spec.n_x)
+        self._k = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None or self._sampler is None:
+            self._sampler = _InitialStates(self._rules.init_region, self.np_random)
+        if options and "x0" in options:
+            x0 = self.plant.spec.check_state(options["x0"])
+        else:
+            x0 = self._sampler.next()
+        self._x = np.asarray(self.plant.reset(x0), dtype=np.float64).copy()
+        self._k = 0
+        return self._rules.obs(self._x[None])[0], {"x": self._x.copy()}
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        u = unscale_action(action, self.plant.spec.U)
+        x_pred = np.asarray(self.plant.step(u[0]), dtype=np.float64).reshape(1, -1)
+        reward, x_next, left, reset, term = self._rules.apply(self._x[None], u, x_pred)
+        if reset[0]:
+            self.plant.reset(x_next[0])
+        self._x = x_next[0].copy()
+        self._k += 1
+        info = {
+            "x": self._x.copy(),
+            "x_pred": x_pred[0].copy(),
+            "u": u[0].copy(),
+            "left_set": bool(left[0]),
+            "state_reset": bool(reset[0]),
+        }
+        truncated = self._k >= self.config.episode_steps and not term[0]
+        return self._rules.obs(x_next)[0], float(reward[0]), bool(term[0]), truncated, info
+
+
+class CISVecEnv(VecEnv):
+    """``n`` instances of a :class:`~plantsim.plant.BatchPlant` as one stable-baselines3 ``VecEnv``.
+
+    Same transitions as ``DummyVecEnv([CISEnv(...)] * n)`` seeded ``seed + i`` (tested), but one
+    batched plant call per step. SB3 semantics: a finished episode resets automatically, its last
+    observation is ``info["terminal_observation"]`` and ``info["TimeLimit.truncated"]`` says it was
+    cut by the time limit; ``info["episode"] = {"r": score, "l": steps}`` carries the *unscaled*
+    episode score (read by SB3's logger and by :attr:`episode_scores`).
+
+    Args:
+        plant: ``n`` plant instances stepped together.
+        safe_set: the set S.
+        config: options; the paper's with-CIS setup by default.
+        reward_in: ``r1`` as a batched function; ``ConstantReward(config.r1)`` if None.
+    """
+
+    render_mode = None  # SB3 asks every VecEnv; nothing is rendered
+
+    def __init__(
+        self,
+        plant: BatchPlant,
+        safe_set: SafeSet,
+        config: EnvConfig | None = None,
+        reward_in: StageReward | None = None,
+    ) -> None:
+        self.plant = plant
+        self.config = config or EnvConfig()
+        self._rules = _Rules(plant.spec, safe_set, self.config, reward_in)
+        super().__init__(plant.n, self._rules.observation_space, self._rules.action_space)
+        n, n_x = plant.n, plant.spec.n_x
+        self._samplers: list[_InitialStates | None] = [None] * n
+        self._x = np.zeros((n, n_x))
+        self._k = np.zeros(n, dtype=np.int64)
+        self._score = np.zeros(n)
+        self._actions: NDArray[np.float64] = np.zeros((n, plant.spec.n_u))
+        self.episode_scores: list[float] = []
+        """Unscaled score of every finished episode, in the order they finished."""
+
+    # -- episode bookkeeping ------------------------------------------------------------------
+    def _draw(self, idx: NDArray[np.intp]) -> NDArray[np.float64]:
+        out = np.empty((len(idx), self.plant.spec.n_x))
+        for j, i in enumerate(idx):
+            sampler = self._samplers[i]
+            assert sampler is not None
+            out[j] = sampler.next()
+        return out
+
+    def reset(self) -> NDArray[np.float32]:
+        for i in range(self.num_envs):
+            if self._seeds[i] is not None or self._samplers[i] is None:
+                rng, _ = seeding.np_random(self._seeds[i])
+                self._samplers[i] = _InitialStates(self._rules.init_region, rng)
+        self._reset_seeds()
+        self._reset_options()
+        idx = np.arange(self.num_envs)
+        self._x = np.asarray(self.plant.reset(self._draw(idx)), dtype=np.float64).copy()
+        self._k[:] = 0
+        self._score[:] = 0.0
+        self.reset_infos = [{"x": self._x[i].copy()} for i in range(self.num_envs)]
+        return self._rules.obs(self._x)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float64)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        u = unscale_action(self._actions, self.plant.spec.U)
+        x_pred = np.array(self.plant.step(u), dtype=np.float64)  # a copy: infos keep rows of it
+        reward, x_next, left, reset, term = self._rules.apply(self._x, u, x_pred)
+        if reset.any():
+            idx = np.flatnonzero(reset)
+            self.plant.reset(x_next[idx], index=idx)
+        self._x = x_next
+        self._k += 1
+        self._score += reward
+        trunc = (self._k >= self.config.episode_steps) & ~term
+        done = term | trunc
+        obs = self._rules.obs(x_next)
+        infos: list[dict[str, Any]] = [
+            {
+                "x": x_next[i],
+                "x_pred": x_pred[i],
+                "u": u[i],
+                "left_set": bool(left[i]),
+                "state_reset": bool(reset[i]),
+            }
+            for i in range(self.num_envs)
+        ]
+        if done.any():
+            idx = np.flatnonzero(done)
+            for i in idx:
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(trunc[i])
+                infos[i]["episode"] = {"r": float(self._score[i]), "l": int(self._k[i]), "t": 0.0}
+                self.episode_scores.append(float(self._score[i]))
+            x0 = self._draw(idx)
+            self.plant.reset(x0, index=idx)
+            self._x = self._x.copy()
+            self._x[idx] = x0
+            self._k[idx] = 0
+            self._score[idx] = 0.0
+            obs[idx] = self._rules.obs(x0)
+        return obs, reward.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        pass
+
+    # -- the VecEnv attribute API: this env has no sub-environments --------------------------
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError(f"CISVecEnv has no per-instance attribute {attr_name!r} to set")
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **kw: Any
+    ) -> list[Any]:
+        raise AttributeError(f"CISVecEnv has no per-instance method {method_name!r}")
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]

@@ -1,0 +1,435 @@
+"""Offline CIS-enhanced PPO training (paper Sec. 5.2-5.3): curves (Fig. 5), failures (Table 2).
+
+``runs`` independent agents are trained with the CIS (initial states in R, reward on R, state reset
+on R) on the CSTR FMU, each for ``ppo.episodes`` episodes, in parallel processes through
+:mod:`studies.sweep` (resumable). Each agent is then tested on the same seeded test initial states
+in R (:mod:`studies.evaluation`). Outputs in ``<out>/offline-training/<preset>/``:
+
+* ``results.json`` — config, seeds, set and test-state digests, every run's failure rate and the
+  curve summary (every number of the table and figure);
+* ``training_curves.csv`` — per episode: mean and std across runs of the running mean of the last
+  100 episode scores (unscaled, paper eq. 28);
+* ``failure_rates.csv`` — Table 2; ``test_states.csv`` — the test initial states;
+* ``training_score.png`` — Fig. 5; ``runs/`` — per-run results and the saved agents.
+
+:func:`train_and_evaluate` (one run, with failure rates at checkpoints) is shared with
+:mod:`studies.sampling_efficiency`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers.ppo import CISPPO, PPOConfig
+from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.cstr import CSTR_SPEC
+from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
+from plantsim.io import CorruptFileError, read_json, write_csv_atomic, write_json_atomic
+from plantsim.sets import Polytope
+from plantsim.spec import PlantSpec
+from studies.evaluation import (
+    EvalConfig,
+    draw_test_states,
+    failure_rate,
+    load_test_states,
+    save_test_states,
+)
+from studies.sweep import LocalBackend, Task, run_sweep
+
+__all__ = [
+    "OfflineTrainingConfig",
+    "PAPER_TABLE_2",
+    "add_cli",
+    "load_preset",
+    "load_safe_set",
+    "main",
+    "running_mean",
+    "train_and_evaluate",
+]
+
+STUDY = "offline-training"
+PRESETS = ("quick", "default", "paper")
+# Paper Table 2: failure rate (%) of the 20 with-CIS runs after 10,000 episodes (mean 8.42).
+PAPER_TABLE_2 = (
+    7.91,
+    5.79,
+    3.41,
+    12.48,
+    2.25,
+    12.01,
+    3.76,
+    4.21,
+    13.37,
+    4.39,
+    8.14,
+    13.90,
+    13.88,
+    10.78,
+    12.92,
+    12.85,
+    12.94,
+    0.02,
+    7.44,
+    6.04,
+)
+RUNNING_WINDOW = 100  # paper Sec. 5.2: running average over the past 100 episodes
+
+
+@dataclass(frozen=True)
+class OfflineTrainingConfig:
+    """The offline-training study; presets in ``studies/presets/offline_training/``."""
+
+    preset: str = "default"
+    """Name of the result folder ``<out>/offline-training/<preset>``."""
+    runs: int = 20
+    """Independent training runs (paper: 20)."""
+    seed: int = 0
+    """Run ``i`` uses seed ``seed + i`` (torch, SB3 and the env instances)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyperparameters (``ppo.seed`` is ignored: the run seed replaces it)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Training env; the with-CIS setup (paper Sec. 5.2)."""
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+    """The failure-rate test (paper Sec. 5.3)."""
+    set_file: str = "results/sets/cis.json"
+    """The CIS (a set file for this plant), used as S in training and as R in the test."""
+    out: str = "results"
+    """Results root."""
+    workers: int = 0
+    """Parallel training processes; 0 = one per core."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS and not self.preset.startswith("custom"):
+            raise ConfigError(
+                f"preset {self.preset!r} is not valid; choose one of: {', '.join(PRESETS)} "
+                "(or a name starting with 'custom')"
+            )
+        if self.runs < 1 or self.seed < 0 or self.workers < 0:
+            raise ConfigError(
+                f"need runs >= 1, seed >= 0, workers >= 0; got {self.runs}, {self.seed}, "
+                f"{self.workers}"
+            )
+        _check_steps(self.ppo, self.env, self.evaluation)
+
+    @property
+    def folder(self) -> Path:
+        """Where this study's results go."""
+        return Path(self.out) / STUDY / self.preset
+
+
+def _check_steps(ppo: PPOConfig, env: EnvConfig, ev: EvalConfig) -> None:
+    if not (ppo.episode_steps == env.episode_steps == ev.episode_steps):
+        raise ConfigError(
+            "episode_steps must agree: ppo "
+            f"{ppo.episode_steps}, env {env.episode_steps}, evaluation {ev.episode_steps}"
+        )
+
+
+def load_preset(cls: type, study_folder: str, preset: str) -> Any:
+    """The config ``cls`` from ``studies/presets/<study_folder>/<preset>.json``."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    text = resources.files("studies").joinpath("presets", study_folder, f"{preset}.json")
+    return from_dict(cls, json.loads(text.read_text(encoding="utf-8")))
+
+
+# -- the safe set ---------------------------------------------------------------------------------
+def load_safe_set(path: str | Path, spec: PlantSpec) -> tuple[Polytope, str]:
+    """The CIS polytope stored in ``path`` and the file's SHA-256; checks it is for ``spec``.
+
+    Accepts a set file of :mod:`plantsim.invariance` (read and checked by its ``load_set``, which
+    also verifies the file's checksums) or the minimal form
+    ``{"plant": name, "polytope": {"A": ..., "b": ...}, "label": ...}`` (test fixtures).
+
+    Raises:
+        ConfigError: the file is missing, unreadable, or for another plant.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(
+            f"set file {p} does not exist; compute the CIS first (plantsim study sets) or set "
+            "set_file"
+        )
+    try:
+        data = read_json(p)
+    except CorruptFileError as e:
+        raise ConfigError(str(e)) from e
+    digest = hashlib.sha256(p.read_bytes()).hexdigest()
+    if isinstance(data, dict) and "polytope" in data and "plant" in data:
+        plant = data["plant"]
+        poly = Polytope.from_dict(data["polytope"])
+    else:
+        from plantsim.invariance import load_set
+
+        try:
+            loaded = load_set(p, expected_spec=spec)
+        except (CorruptFileError, FileNotFoundError, ValueError) as e:  # incl. SetMismatchError
+            raise ConfigError(f"set file {p} cannot be used for plant {spec.name!r}: {e}") from e
+        plant, poly = loaded.spec.name, loaded.polytope
+    if plant != spec.name:
+        raise ConfigError(f"set file {p} is for plant {plant!r}, not {spec.name!r}")
+    if poly.dim != spec.n_x:
+        raise ConfigError(f"set file {p} has dimension {poly.dim}, plant has {spec.n_x} states")
+    return poly, digest
+
+
+# -- one run --------------------------------------------------------------------------------------
+def train_and_evaluate(args: dict[str, Any], progress: Callable[[int], None]) -> dict[str, Any]:
+    """One training run with failure-rate tests at checkpoints (a :mod:`studies.sweep` task).
+
+    ``args``: ``ppo``, ``env``, ``evaluation`` (config dicts), ``cis`` (bool: S = the CIS, or X),
+    ``set_file`` + ``set_digest``, ``test_states`` + ``test_digest``, ``checkpoints`` (increasing
+    episode counts; the last equals ``ppo.episodes``), ``agent_dir`` (where the final agent is
+    saved, or None). Training k episodes and continuing is exactly training at once (constant
+    learning rate; tested), so every checkpoint is "an agent trained for k episodes".
+    """
+    from plantsim.fmu_plant import cstr_batch
+
+    ppo = from_dict(PPOConfig, args["ppo"])
+    env = from_dict(EnvConfig, args["env"])
+    ev = from_dict(EvalConfig, args["evaluation"])
+    R, digest = load_safe_set(args["set_file"], CSTR_SPEC)
+    if digest != args["set_digest"]:
+        raise ConfigError(f"set file {args['set_file']} changed since the sweep was planned")
+    x0 = load_test_states(args["test_states"], CSTR_SPEC.n_x)
+    if _array_digest(x0) != args["test_digest"]:
+        raise CorruptFileError(f"{args['test_states']} changed since the sweep was planned")
+    S: SafeSet = R if args["cis"] else CSTR_SPEC.X
+    agent = CISPPO(CISVecEnv(cstr_batch(ppo.n_envs), S, env), CSTR_SPEC, ppo)
+    test_plant = cstr_batch(min(ev.batch, len(x0)))
+    checkpoints, t_train, t_eval = [], 0.0, 0.0
+    for k in args["checkpoints"]:
+        t0 = time.perf_counter()
+        agent.train(k - agent.episodes_done, on_episodes=progress)
+        t1 = time.perf_counter()
+        res = failure_rate(agent.act_batch, test_plant, R, x0, ev.episode_steps)
+        t_eval += time.perf_counter() - t1
+        t_train += t1 - t0
+        checkpoints.append(
+            {
+                "episodes": k,
+                "failure_rate": res.rate,
+                "n_failed": res.n_failed,
+                "policy_digest": agent.parameters_digest(),
+            }
+        )
+    if args.get("agent_dir"):
+        agent.save(args["agent_dir"])
+    return {
+        "scores": agent.episode_scores,
+        "checkpoints": checkpoints,
+        "seconds_train": t_train,
+        "seconds_eval": t_eval,
+        "steps_per_second": ppo.episode_steps * agent.episodes_done / max(t_train, 1e-9),
+    }
+
+
+def _array_digest(a: NDArray[np.float64]) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
+
+
+def prepare_test_states(folder: Path, R: SafeSet, ev: EvalConfig) -> tuple[Path, str]:
+    """Draw (deterministically) and save the test initial states; returns path and digest."""
+    x0 = draw_test_states(R, ev.n_states, ev.seed)
+    path = folder / "test_states.csv"
+    save_test_states(path, x0, CSTR_SPEC.state_names)
+    # digest of what a worker will read back (CSV round trip is exact: repr of floats)
+    return path, _array_digest(load_test_states(path, CSTR_SPEC.n_x))
+
+
+def running_mean(scores: Sequence[float], window: int = RUNNING_WINDOW) -> NDArray[np.float64]:
+    """Mean of the last ``window`` scores at each episode (fewer at the start), paper Fig. 5."""
+    s = np.asarray(scores, dtype=np.float64)
+    c = np.concatenate([[0.0], np.cumsum(s)])
+    i = np.arange(1, len(s) + 1)
+    lo = np.maximum(0, i - window)
+    return (c[i] - c[lo]) / (i - lo)
+
+
+def _backend(workers: int) -> LocalBackend:
+    return LocalBackend(workers or None)
+
+
+# -- the study ------------------------------------------------------------------------------------
+def main(config: OfflineTrainingConfig | None = None) -> Path:
+    """Run (or resume) the study and write its tables and figure; returns the results folder."""
+    cfg = config or OfflineTrainingConfig()
+    R, set_digest = load_safe_set(cfg.set_file, CSTR_SPEC)  # fail fast, before any training
+    folder = cfg.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    test_path, test_digest = prepare_test_states(folder, R, cfg.evaluation)
+    seeds = [cfg.seed + i for i in range(cfg.runs)]
+    tasks = [
+        Task(
+            key=f"run-{i + 1:02d}",
+            fn="studies.offline_training:train_and_evaluate",
+            args={
+                "ppo": to_dict(replace(cfg.ppo, seed=s)),
+                "env": to_dict(cfg.env),
+                "evaluation": to_dict(cfg.evaluation),
+                "cis": True,
+                "set_file": str(cfg.set_file),
+                "set_digest": set_digest,
+                "test_states": str(test_path),
+                "test_digest": test_digest,
+                "checkpoints": [cfg.ppo.episodes],
+                "agent_dir": str(folder / "runs" / f"run-{i + 1:02d}-agent"),
+            },
+            units=cfg.ppo.episodes,
+        )
+        for i, s in enumerate(seeds)
+    ]
+    sweep = run_sweep(tasks, folder, _backend(cfg.workers), desc=STUDY)
+    runs = [sweep.results[t.key] for t in tasks]
+
+    rates = [100.0 * r["checkpoints"][-1]["failure_rate"] for r in runs]
+    curves = np.stack([running_mean(r["scores"]) for r in runs])
+    mean, std = curves.mean(axis=0), curves.std(axis=0)
+    episodes = np.arange(1, curves.shape[1] + 1)
+    write_csv_atomic(
+        folder / "training_curves.csv",
+        ["episode", "mean_running_score", "std_running_score"],
+        zip(episodes.tolist(), mean.tolist(), std.tolist(), strict=True),
+    )
+    write_csv_atomic(
+        folder / "failure_rates.csv",
+        ["run", "seed", "failure_rate_percent", "n_failed", "n_test"],
+        [
+            [i + 1, s, rate, r["checkpoints"][-1]["n_failed"], cfg.evaluation.n_states]
+            for i, (s, rate, r) in enumerate(zip(seeds, rates, runs, strict=True))
+        ],
+    )
+    marks = sorted({min(len(mean), m) for m in (100, 500, 1000, 2000, 5000, 10000)})
+    results = {
+        "study": STUDY,
+        "config": to_dict(cfg),
+        "seeds": seeds,
+        "set_file": cfg.set_file,
+        "set_sha256": set_digest,
+        "test_states": test_path.name,
+        "test_states_sha256": test_digest,
+        "max_score": cfg.env.max_score,
+        "failure_rate_percent": {
+            "per_run": rates,
+            "mean": float(np.mean(rates)),
+            "std": float(np.std(rates)),
+            "best": float(np.min(rates)),
+            "worst": float(np.max(rates)),
+        },
+        "running_score": {
+            str(m): {"mean": float(mean[m - 1]), "std": float(std[m - 1])} for m in marks
+        },
+        "steps_per_second_per_run": [r["steps_per_second"] for r in runs],
+        "paper": {
+            "table_2_percent": list(PAPER_TABLE_2),
+            "mean": float(np.mean(PAPER_TABLE_2)),
+            "episodes": 10_000,
+        },
+    }
+    write_json_atomic(folder / "results.json", results)
+    _plot_curves(folder / "training_score.png", episodes, mean, std, cfg)
+    _print_table(results, cfg)
+    return folder
+
+
+def _plot_curves(
+    path: Path,
+    ep: NDArray[np.int64],
+    mean: NDArray[np.float64],
+    std: NDArray[np.float64],
+    cfg: OfflineTrainingConfig,
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from plantsim.io import save_figure_atomic
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    # the band is clipped at the maximum score: no episode can score above it
+    upper = np.minimum(mean + std, cfg.env.max_score)
+    ax.fill_between(ep, mean - std, upper, color="C0", alpha=0.25, lw=0, label="±1 std across runs")
+    ax.plot(ep, mean, color="C0", lw=1.5, label=f"mean of {cfg.runs} runs")
+    top = f"{cfg.env.episode_steps} × {cfg.env.r1:,.0f} = {cfg.env.max_score:,.0f}"
+    ax.axhline(cfg.env.max_score, color="C1", lw=1.5, label=f"maximum score {top}")
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"score (running mean of last {RUNNING_WINDOW} episodes)")
+    ax.set_title(f"Training score with CIS ({cfg.preset} preset; paper Fig. 5)")
+    ax.set_xlim(1, ep[-1])
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    save_figure_atomic(fig, path, dpi=150)
+    plt.close(fig)
+
+
+def _print_table(results: dict[str, Any], cfg: OfflineTrainingConfig) -> None:
+    fr = results["failure_rate_percent"]
+    print(
+        f"\nOffline training with CIS ({cfg.preset}: {cfg.runs} runs x {cfg.ppo.episodes} "
+        f"episodes; {cfg.evaluation.n_states} test states)"
+    )
+    print(f"{'run':>4} {'failure %':>10} {'paper (10k ep.)':>16}")
+    for i, r in enumerate(fr["per_run"]):
+        paper = f"{PAPER_TABLE_2[i]:.2f}" if i < len(PAPER_TABLE_2) else ""
+        print(f"{i + 1:>4} {r:>10.2f} {paper:>16}")
+    p = results["paper"]["table_2_percent"]
+    print(f"mean {fr['mean']:>9.2f} {np.mean(p):>16.2f}")
+    print(f"best {fr['best']:>9.2f} {np.min(p):>16.2f}")
+    print(f"worst{fr['worst']:>9.2f} {np.max(p):>16.2f}")
+    last = results["running_score"][max(results["running_score"], key=int)]
+    print(f"final running score {last['mean']:.4g} ± {last['std']:.3g} of {cfg.env.max_score:.0e}")
+    print(f"results: {cfg.folder}", file=sys.stderr)
+
+
+# -- command line ---------------------------------------------------------------------------------
+def config_from_args(cls: type, study_folder: str, args: argparse.Namespace) -> Any:
+    """The preset named on the command line, with the overrides given there."""
+    cfg = load_preset(cls, study_folder, args.preset)
+    changes: dict[str, Any] = {}
+    if args.set_file:
+        changes["set_file"] = args.set_file
+    if args.out:
+        changes["out"] = args.out
+    if args.workers is not None:
+        changes["workers"] = args.workers
+    if args.runs is not None:
+        changes["runs"] = args.runs
+    return from_dict(cls, {**to_dict(cfg), **changes}) if changes else cfg
+
+
+def add_common_arguments(p: argparse.ArgumentParser) -> None:
+    """The options every offline study takes."""
+    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
+    p.add_argument("--set-file", help="CIS set file (default results/sets/cis.json)")
+    p.add_argument("--out", help="results root (default results)")
+    p.add_argument("--workers", type=int, help="parallel runs (default one per core)")
+    p.add_argument("--runs", type=int, help="override the preset's number of runs")
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``offline-training`` on a ``study`` sub-command's subparsers."""
+    p = subparsers.add_parser(
+        STUDY, help="train PPO with the CIS; training curves (Fig. 5) and failure rates (Table 2)"
+    )
+    add_common_arguments(p)
+
+    def run(args: argparse.Namespace) -> int:
+        main(config_from_args(OfflineTrainingConfig, "offline_training", args))
+        return 0
+
+    p.set_defaults(func=run)
+    return p

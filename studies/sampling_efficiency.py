@@ -1,0 +1,301 @@
+"""Sampling efficiency (paper Sec. 5.4, Table 3): failure rate with vs without CIS per dataset size.
+
+For each of ``runs`` seeds, one agent is trained *with* the CIS (initial states, reward and state
+reset on R) and one *without* (all three on the box X, paper Sec. 5.4), each up to the largest
+dataset size; both are tested on the same test initial states in R at every size in
+``checkpoints`` (paper: 10k, 20k, 30k, 40k, 50k episodes). With a constant learning rate, training
+k episodes is exactly the first k episodes of a longer run (``tests/controllers/test_ppo.py``
+proves it bit for bit), so a checkpoint is an agent trained on k episodes — one run per seed and
+mode instead of one per size.
+
+Outputs in ``<out>/sampling-efficiency/<preset>/``: ``results.json`` (config, seeds, every
+per-run failure rate, the table), ``failure_rates.csv`` (per run, mode and size),
+``table_3.csv`` (mean ± std per size), ``failure_vs_episodes.png``, ``test_states.csv``, ``runs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.ppo import PPOConfig
+from plantsim.config import ConfigError, to_dict
+from plantsim.cstr import CSTR_SPEC
+from plantsim.envs import EnvConfig
+from plantsim.io import write_csv_atomic, write_json_atomic
+from studies.evaluation import EvalConfig
+from studies.offline_training import (
+    PRESETS,
+    _backend,
+    _check_steps,
+    add_common_arguments,
+    config_from_args,
+    load_safe_set,
+    prepare_test_states,
+)
+from studies.sweep import Task, run_sweep
+
+__all__ = ["PAPER_TABLE_3", "SamplingEfficiencyConfig", "add_cli", "main"]
+
+STUDY = "sampling-efficiency"
+MODES = ("with-cis", "without-cis")
+# Paper Table 3: failure rate (%) by training episodes, RL with CIS / without CIS.
+PAPER_TABLE_3 = {
+    10_000: (8.42, 34.30),
+    20_000: (8.30, 25.84),
+    30_000: (6.55, 19.83),
+    40_000: (5.52, 16.56),
+    50_000: (4.84, 14.58),
+}
+
+
+@dataclass(frozen=True)
+class SamplingEfficiencyConfig:
+    """The sampling-efficiency study; presets in ``studies/presets/sampling_efficiency/``."""
+
+    preset: str = "default"
+    """Name of the result folder ``<out>/sampling-efficiency/<preset>``."""
+    runs: int = 20
+    """Seeds; each trains one agent with and one without the CIS."""
+    seed: int = 0
+    """Run ``i`` of either mode uses seed ``seed + i`` (paired comparison)."""
+    checkpoints: tuple[int, ...] = (10_000, 20_000, 30_000, 40_000, 50_000)
+    """Dataset sizes (episodes) at which both agents are tested (paper Table 3)."""
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(episodes=50_000))
+    """PPO hyperparameters; ``episodes`` must equal the last checkpoint."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The with-CIS env; the without-CIS one is ``EnvConfig.without_cis`` with the same rewards
+    and episode length."""
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+    """The failure-rate test (same states for both modes)."""
+    set_file: str = "results/sets/cis.json"
+    """The CIS (a set file for this plant)."""
+    out: str = "results"
+    """Results root."""
+    workers: int = 0
+    """Parallel training processes; 0 = one per core."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS and not self.preset.startswith("custom"):
+            raise ConfigError(
+                f"preset {self.preset!r} is not valid; choose one of: {', '.join(PRESETS)} "
+                "(or a name starting with 'custom')"
+            )
+        if self.runs < 1 or self.seed < 0 or self.workers < 0:
+            raise ConfigError(
+                f"need runs >= 1, seed >= 0, workers >= 0; got {self.runs}, {self.seed}, "
+                f"{self.workers}"
+            )
+        c = self.checkpoints
+        if not c or any(k < 1 for k in c) or list(c) != sorted(set(c)):
+            raise ConfigError(f"checkpoints must be increasing positive episode counts, got {c}")
+        if any(k % self.ppo.n_envs for k in c):
+            raise ConfigError(
+                f"checkpoints {c} must be multiples of ppo.n_envs = {self.ppo.n_envs}"
+            )
+        if self.ppo.episodes != c[-1]:
+            raise ConfigError(
+                f"ppo.episodes = {self.ppo.episodes} must equal the last checkpoint {c[-1]}"
+            )
+        _check_steps(self.ppo, self.env, self.evaluation)
+        if (self.env.initial_states, self.env.reward_set, self.env.state_reset) != (
+            "safe",
+            "safe",
+            "safe",
+        ):
+            raise ConfigError("env must be the with-CIS setup (all options 'safe')")
+
+    @property
+    def folder(self) -> Path:
+        """Where this study's results go."""
+        return Path(self.out) / STUDY / self.preset
+
+    def env_for(self, mode: str) -> EnvConfig:
+        """The training env of ``mode`` (``"with-cis"`` or ``"without-cis"``)."""
+        if mode == "with-cis":
+            return self.env
+        return EnvConfig.without_cis(
+            episode_steps=self.env.episode_steps, r1=self.env.r1, r2=self.env.r2
+        )
+
+
+def main(config: SamplingEfficiencyConfig | None = None) -> Path:
+    """Run (or resume) the study and write its table and figure; returns the results folder."""
+    cfg = config or SamplingEfficiencyConfig()
+    R, set_digest = load_safe_set(cfg.set_file, CSTR_SPEC)  # fail fast, before any training
+    folder = cfg.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    test_path, test_digest = prepare_test_states(folder, R, cfg.evaluation)
+    seeds = [cfg.seed + i for i in range(cfg.runs)]
+    tasks = []
+    for i, s in enumerate(seeds):
+        for mode in MODES:
+            key = f"{mode}/run-{i + 1:02d}"
+            args = {
+                "ppo": to_dict(replace(cfg.ppo, seed=s)),
+                "env": to_dict(cfg.env_for(mode)),
+                "evaluation": to_dict(cfg.evaluation),
+                "cis": mode == "with-cis",
+                "set_file": str(cfg.set_file),
+                "set_digest": set_digest,
+                "test_states": str(test_path),
+                "test_digest": test_digest,
+                "checkpoints": list(cfg.checkpoints),
+                "agent_dir": str(folder / "runs" / f"{key}-agent"),
+            }
+            tasks.append(
+                Task(key, "studies.offline_training:train_and_evaluate", args, cfg.ppo.episodes)
+            )
+    sweep = run_sweep(tasks, folder, _backend(cfg.workers), desc=STUDY)
+
+    # rate[mode][run][checkpoint] in percent
+    rate = {
+        mode: np.array(
+            [
+                [
+                    100.0 * c["failure_rate"]
+                    for c in sweep.results[f"{mode}/run-{i + 1:02d}"]["checkpoints"]
+                ]
+                for i in range(cfg.runs)
+            ]
+        )
+        for mode in MODES
+    }
+    rows, table = [], []
+    for j, k in enumerate(cfg.checkpoints):
+        for mode in MODES:
+            for i, s in enumerate(seeds):
+                rows.append([k, mode, i + 1, s, float(rate[mode][i, j])])
+        w, wo = rate["with-cis"][:, j], rate["without-cis"][:, j]
+        table.append(
+            {
+                "episodes": k,
+                "with_cis_mean": float(w.mean()),
+                "with_cis_std": float(w.std()),
+                "without_cis_mean": float(wo.mean()),
+                "without_cis_std": float(wo.std()),
+                "with_cis_lower": bool(w.mean() < wo.mean()),
+                "runs_with_cis_lower": int(np.sum(w < wo)),
+            }
+        )
+    write_csv_atomic(
+        folder / "failure_rates.csv",
+        ["episodes", "mode", "run", "seed", "failure_rate_percent"],
+        rows,
+    )
+    write_csv_atomic(
+        folder / "table_3.csv",
+        list(table[0]),
+        [list(t.values()) for t in table],
+    )
+    results = {
+        "study": STUDY,
+        "config": to_dict(cfg),
+        "seeds": seeds,
+        "set_file": cfg.set_file,
+        "set_sha256": set_digest,
+        "test_states": test_path.name,
+        "test_states_sha256": test_digest,
+        "table": table,
+        "per_run_percent": {m: rate[m].tolist() for m in MODES},
+        "with_cis_lower_at_every_size": all(t["with_cis_lower"] for t in table),
+        "paper": {
+            "table_3_percent": {
+                str(k): {"with_cis": v[0], "without_cis": v[1]} for k, v in PAPER_TABLE_3.items()
+            },
+            "runs": 20,
+        },
+    }
+    write_json_atomic(folder / "results.json", results)
+    _plot(folder / "failure_vs_episodes.png", cfg, rate)
+    _print_table(results, cfg)
+    return folder
+
+
+def _plot(path: Path, cfg: SamplingEfficiencyConfig, rate: dict[str, np.ndarray]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from plantsim.io import save_figure_atomic
+
+    ks = np.asarray(cfg.checkpoints)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for mode, color, label in (
+        ("with-cis", "C0", "with CIS"),
+        ("without-cis", "C3", "without CIS"),
+    ):
+        r = rate[mode]
+        ax.errorbar(
+            ks,
+            r.mean(axis=0),
+            yerr=r.std(axis=0),
+            color=color,
+            marker="o",
+            capsize=4,
+            lw=1.5,
+            label=f"{label} (mean ± std, {cfg.runs} runs)",
+        )
+        for i, row in enumerate(r):
+            ax.plot(
+                ks,
+                row,
+                color=color,
+                alpha=0.2,
+                lw=0.8,
+                label="single runs" if i == 0 and mode == "with-cis" else None,
+            )
+    pk = np.array(list(PAPER_TABLE_3))
+    pv = np.array(list(PAPER_TABLE_3.values()))
+    if ks.max() >= pk.min():
+        ax.plot(pk, pv[:, 0], "s--", color="C0", mfc="none", label="paper, with CIS")
+        ax.plot(pk, pv[:, 1], "s--", color="C3", mfc="none", label="paper, without CIS")
+    ax.set_xlabel("training episodes (dataset size)")
+    ax.set_ylabel("failure rate (%) on test states in R")
+    ax.set_title(f"Sampling efficiency ({cfg.preset} preset; paper Table 3)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="center right")
+    fig.tight_layout()
+    save_figure_atomic(fig, path, dpi=150)
+    plt.close(fig)
+
+
+def _print_table(results: dict[str, Any], cfg: SamplingEfficiencyConfig) -> None:
+    print(
+        f"\nSampling efficiency ({cfg.preset}: {cfg.runs} runs per mode; "
+        f"{cfg.evaluation.n_states} test states in R) — failure rate %"
+    )
+    print(
+        f"{'episodes':>9} {'with CIS':>15} {'without CIS':>15}   paper row (episodes: with/without)"
+    )
+    paper = list(PAPER_TABLE_3.items())
+    for j, t in enumerate(results["table"]):
+        pr = f"{paper[j][0]:>6}: {paper[j][1][0]:5.2f} / {paper[j][1][1]:5.2f}" if j < 5 else ""
+        print(
+            f"{t['episodes']:>9} {t['with_cis_mean']:>7.2f} ± {t['with_cis_std']:<5.2f}"
+            f" {t['without_cis_mean']:>7.2f} ± {t['without_cis_std']:<5.2f}   {pr}"
+        )
+    print(f"with CIS lower at every size: {results['with_cis_lower_at_every_size']}")
+    print(f"results: {cfg.folder}", file=sys.stderr)
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``sampling-efficiency`` on a ``study`` sub-command's subparsers."""
+    p = subparsers.add_parser(
+        STUDY, help="failure rate with vs without the CIS at growing dataset sizes (Table 3)"
+    )
+    add_common_arguments(p)
+
+    def run(args: argparse.Namespace) -> int:
+        main(config_from_args(SamplingEfficiencyConfig, "sampling_efficiency", args))
+        return 0
+
+    p.set_defaults(func=run)
+    return p
