@@ -95,7 +95,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plantsim.config import ConfigError, to_dict
-from plantsim.cstr import CSTR_SPEC, CSTRParameters
+from plantsim.cstr import CSTR_SPEC, CSTRParameters, cstr_rhs
 from plantsim.io import CorruptFileError, read_json, write_bytes_atomic, write_json_atomic
 from plantsim.sets import EmptySetError, Polytope, PolytopeError
 from plantsim.spec import Box, PlantSpec, SpecError
@@ -211,18 +211,7 @@ class CSTREnclosureModel:
     def rhs(
         self, x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        p = self.params
-        cA, T = x[:, 0], x[:, 1]
-        rate = p.k0 * np.exp(-p.E_R / T) * cA
-        out = np.empty_like(x)
-        a = p.q / p.V
-        out[:, 0] = a * (p.cAf + w[:, 0] - cA) - rate
-        out[:, 1] = (
-            a * (p.Tf + w[:, 1] - T)
-            + p.minus_dH / (p.rho * p.cp) * rate
-            + p.UA / (p.V * p.rho * p.cp) * (u[:, 0] - T)
-        )
-        return out
+        return cstr_rhs(x, u, w, self.params)
 
     def jacobian_bounds(
         self,

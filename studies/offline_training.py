@@ -87,6 +87,17 @@ PAPER_TABLE_2 = (
 RUNNING_WINDOW = 100  # paper Sec. 5.2: running average over the past 100 episodes
 
 
+def check_study_basics(preset: str, runs: int, seed: int, workers: int) -> None:
+    """The checks every offline study config shares: a known preset, sensible run counts."""
+    if preset not in PRESETS and not preset.startswith("custom"):
+        raise ConfigError(
+            f"preset {preset!r} is not valid; choose one of: {', '.join(PRESETS)} "
+            "(or a name starting with 'custom')"
+        )
+    if runs < 1 or seed < 0 or workers < 0:
+        raise ConfigError(f"need runs >= 1, seed >= 0, workers >= 0; got {runs}, {seed}, {workers}")
+
+
 @dataclass(frozen=True)
 class OfflineTrainingConfig:
     """The offline-training study; presets in ``studies/presets/offline_training/``."""
@@ -111,16 +122,7 @@ class OfflineTrainingConfig:
     """Parallel training processes; 0 = one per core."""
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS and not self.preset.startswith("custom"):
-            raise ConfigError(
-                f"preset {self.preset!r} is not valid; choose one of: {', '.join(PRESETS)} "
-                "(or a name starting with 'custom')"
-            )
-        if self.runs < 1 or self.seed < 0 or self.workers < 0:
-            raise ConfigError(
-                f"need runs >= 1, seed >= 0, workers >= 0; got {self.runs}, {self.seed}, "
-                f"{self.workers}"
-            )
+        check_study_basics(self.preset, self.runs, self.seed, self.workers)
         _check_steps(self.ppo, self.env, self.evaluation)
 
     @property

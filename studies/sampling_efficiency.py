@@ -30,10 +30,10 @@ from plantsim.envs import EnvConfig
 from plantsim.io import write_csv_atomic, write_json_atomic
 from studies.evaluation import EvalConfig
 from studies.offline_training import (
-    PRESETS,
     _backend,
     _check_steps,
     add_common_arguments,
+    check_study_basics,
     config_from_args,
     load_safe_set,
     prepare_test_states,
@@ -81,16 +81,7 @@ class SamplingEfficiencyConfig:
     """Parallel training processes; 0 = one per core."""
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS and not self.preset.startswith("custom"):
-            raise ConfigError(
-                f"preset {self.preset!r} is not valid; choose one of: {', '.join(PRESETS)} "
-                "(or a name starting with 'custom')"
-            )
-        if self.runs < 1 or self.seed < 0 or self.workers < 0:
-            raise ConfigError(
-                f"need runs >= 1, seed >= 0, workers >= 0; got {self.runs}, {self.seed}, "
-                f"{self.workers}"
-            )
+        check_study_basics(self.preset, self.runs, self.seed, self.workers)
         c = self.checkpoints
         if not c or any(k < 1 for k in c) or list(c) != sorted(set(c)):
             raise ConfigError(f"checkpoints must be increasing positive episode counts, got {c}")
