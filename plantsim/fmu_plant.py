@@ -9,9 +9,11 @@ value unless given). Our CSTR is one such
 configuration (:func:`cstr_plant`, :func:`cstr_batch`), not a special case.
 
 Fast path. FMPy loads the library and instantiates it; each ``step`` then makes exactly three FMI
-calls (``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``) through pre-bound ctypes functions on
-preallocated buffers, and checks their status codes. Setting an
-arbitrary state uses the standard sequence ``fmi2Reset`` → parameters → states → setup →
+calls (``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``) on preallocated buffers and checks their
+status codes. The three calls are made from C by the small extension :mod:`plantsim._fmi_fast`,
+which receives the addresses of the functions FMPy resolved (one Python-level call per step, or
+one per batch for :class:`FMUPlantBatch`, instead of three ctypes calls per instance); the rest
+(validation, error reporting, reset, snapshots) goes through ctypes. Setting an arbitrary state uses the standard sequence ``fmi2Reset`` → parameters → states → setup →
 initialize, because FMI allows setting states only before initialization completes.
 
 Errors. A non-OK status from the FMU raises :class:`FMUError` with the FMU's own log message (e.g.
@@ -49,6 +51,7 @@ from fmpy.fmi2 import (
 )
 from numpy.typing import ArrayLike, NDArray
 
+from plantsim import _fmi_fast
 from plantsim.cstr import CSTR_FMU_PARAMETERS, CSTR_SPEC, CSTRParameters
 from plantsim.spec import PlantSpec, SpecError
 
@@ -300,6 +303,33 @@ class _Common:
             self._vr_p = (fmi2ValueReference * len(self._params))(*[vr for vr, _ in self._params])
             self._val_p = (fmi2Real * len(self._params))(*[val for _, val in self._params])
 
+    def _make_stepper(self, insts: list[_Instance], in_buf: Any, out_buf: Any, steps: Any) -> Any:
+        """Bind the C stepper (plantsim._fmi_fast) to these instances and buffers.
+
+        The ctypes objects passed here are kept alive by ``self`` for as long as the stepper is.
+        """
+        addr = ctypes.addressof
+        fn = ctypes.cast
+        first = insts[0]
+        self._comps = (ctypes.c_void_p * len(insts))(*[i.component for i in insts])
+        self._status = (ctypes.c_int * len(insts))()
+        return _fmi_fast.make(
+            fn(first.set_real, ctypes.c_void_p).value,
+            fn(first.do_step, ctypes.c_void_p).value,
+            fn(first.get_real, ctypes.c_void_p).value,
+            addr(self._comps),
+            addr(self._vr_in),
+            self._n_in.value,
+            addr(self._vr_x),
+            self._n_x.value,
+            addr(in_buf),
+            addr(out_buf),
+            addr(steps),
+            addr(self._status),
+            len(insts),
+            self._dt,
+        )
+
     def _initialize(self, inst: _Instance, x0_buf: Any) -> None:
         """Reset the instance, apply parameters and the state ``x0_buf``, and initialize it."""
         inst.call("fmi2Reset")
@@ -348,6 +378,11 @@ class FMUPlant(_Common):
         self._setup(path, spec, parameters, disturbance_nominal)
         nx, nu, nw = spec.n_x, spec.n_u, spec.n_w
         self._inst = _Instance(self._lib, f"{spec.name}#0")
+        # the fast path's pre-bound calls (see step)
+        self._comp = self._inst.c_component
+        self._set_real = self._inst.set_real
+        self._do_step = self._inst.do_step
+        self._get_real = self._inst.get_real
         self._x_buf = (fmi2Real * nx)()
         self._x = np.frombuffer(self._x_buf, dtype=np.float64)
         self._in_buf = (fmi2Real * (nu + nw))()
@@ -355,9 +390,12 @@ class FMUPlant(_Common):
         self._nu = nu
         self._nw = nw
         self._nominal_list = self.disturbance_nominal.tolist()
-        self._k = 0
-        self._needs_reset = True
+        # steps since reset, and whether an FMU error left the instance undefined: one-element
+        # lists, so that the fast step closure shares them
+        self._clock = (ctypes.c_longlong * 1)()  # read by the C stepper
+        self._broken = [True]
         self._finalizer = weakref.finalize(self, self._inst.free)
+        self.step = self._fast_step()  # type: ignore[method-assign]
         if x0 is None:
             x0 = [self._lib.variables[n].start for n in spec.state_names]
         self.reset(x0)
@@ -370,7 +408,7 @@ class FMUPlant(_Common):
     @property
     def t(self) -> float:
         """Time since the last reset (min), ``k * dt``."""
-        return self._k * self._dt
+        return self._clock[0] * self._dt
 
     def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
         """Set the state to ``x0`` at ``t = 0`` (fmi2Reset, set, initialize) and return it.
@@ -381,11 +419,11 @@ class FMUPlant(_Common):
         """
         x = self._check_x0(x0)
         self._x[:] = x
-        self._needs_reset = True
+        self._broken[0] = True
         self._initialize(self._inst, self._x_buf)
         self._in[self._nu :] = self.disturbance_nominal
-        self._k = 0
-        self._needs_reset = False
+        self._clock[0] = 0
+        self._broken[0] = False
         return x.copy()
 
     def step(self, u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -394,17 +432,17 @@ class FMUPlant(_Common):
         The FMU itself validates the values (NaN, inf, declared range) and rejects bad ones with an
         :class:`FMUError` naming the variable; after that the plant must be reset.
         """
-        if self._needs_reset:
+        # This is the hot path of RL training: everything is prepared in __init__ so that a step
+        # is three FMI calls, a few element stores into ctypes buffers and one small copy.
+        if self._broken[0]:
             raise FMUError("the plant is in an undefined state after an FMU error; call reset()")
-        nu = self._nu
         buf = self._in_buf
-        # Element-wise stores into the ctypes buffer: several times cheaper than a numpy slice
-        # assignment for the 1-3 values a step carries (this is the hot path of RL training).
+        nu = self._nu
         try:
             if len(u) != nu:
                 raise TypeError
             for j in range(nu):
-                buf[j] = u[j]
+                buf[j] = u[j]  # element stores: several times cheaper than a numpy slice
             if w is not None:
                 if len(w) != self._nw:
                     raise TypeError
@@ -417,27 +455,69 @@ class FMUPlant(_Common):
                 f"step needs u of shape ({nu},) and w of shape ({self._nw},) or None, got "
                 f"u = {u!r}, w = {w!r}"
             ) from None
-        inst = self._inst
-        comp = inst.c_component
-        status = inst.set_real(comp, self._vr_in, self._n_in, self._in_buf)
+        comp = self._comp
+        status = self._set_real(comp, self._vr_in, self._n_in, buf)
         if status > 1:
             self._in[nu:] = self.disturbance_nominal
-            raise inst.fail("fmi2SetReal", status)
-        self._t_c.value = self._k * self._dt
-        status = inst.do_step(comp, self._t_c, self._dt_c, _TRUE)
+            raise self._inst.fail("fmi2SetReal", status)
+        t_c = self._t_c
+        t_c.value = self._clock[0] * self._dt
+        status = self._do_step(comp, t_c, self._dt_c, _TRUE)
         if status > 1:
-            self._needs_reset = True
-            raise inst.fail("fmi2DoStep", status)
-        status = inst.get_real(comp, self._vr_x, self._n_x, self._x_buf)
+            self._broken[0] = True
+            raise self._inst.fail("fmi2DoStep", status)
+        status = self._get_real(comp, self._vr_x, self._n_x, self._x_buf)
         if status > 1:
-            self._needs_reset = True
-            raise inst.fail("fmi2GetReal", status)
+            self._broken[0] = True
+            raise self._inst.fail("fmi2GetReal", status)
         if w is not None:  # w acts for this step only
             nominal = self._nominal_list
             for j in range(self._nw):
                 buf[nu + j] = nominal[j]
-        self._k += 1
+        self._clock[0] += 1
         return self._x.copy()
+
+    def _fast_step(self) -> Any:
+        """The common case of :meth:`step` as a closure over everything it touches.
+
+        The three FMI calls are made from C by :mod:`plantsim._fmi_fast` (one Python-level call
+        instead of three ctypes calls), and the closure reaches its variables faster than
+        attributes. Anything unusual — a pending reset, a ``w``, a shape error, a non-OK status —
+        goes to the full :meth:`step`, which handles and reports it.
+        """
+        slow = FMUPlant.step.__get__(self)  # a cycle, which the garbage collector frees
+        buf, nu, x, clock, broken = self._in_buf, self._nu, self._x, self._clock, self._broken
+        cap = self._make_stepper([self._inst], self._in_buf, self._x_buf, self._clock)
+        c_step, fail = _fmi_fast.step, self._inst.fail
+        calls = {2: "fmi2DoStep", 3: "fmi2GetReal"}
+
+        nw, nominal = self._nw, self._nominal_list
+
+        def step(u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:
+            if broken[0] or len(u) != nu:  # type: ignore[arg-type]
+                return slow(u, w)
+            for j in range(nu):
+                buf[j] = u[j]  # type: ignore[index]
+            if w is not None:
+                if len(w) != nw:  # type: ignore[arg-type]
+                    return slow(u, w)
+                for j in range(nw):
+                    buf[nu + j] = nominal[j] + w[j]  # type: ignore[index]
+                code = c_step(cap, 0)
+                for j in range(nw):  # w acts for this step only
+                    buf[nu + j] = nominal[j]
+            else:
+                code = c_step(cap, 0)
+            if code:
+                if code < 20:  # fmi2SetReal refused a value: the full path reports which
+                    return slow(u, w)
+                broken[0] = True
+                raise fail(calls[code // 10], code % 10)
+            clock[0] += 1
+            return x.copy()
+
+        step.__doc__ = FMUPlant.step.__doc__
+        return step
 
     def save(self) -> FMUSnapshot:
         """Snapshot the full FMU state (``fmi2GetFMUstate``) and the plant's clock."""
@@ -445,16 +525,16 @@ class FMUPlant(_Common):
             raise FMUError(f"{self._lib.path.name} cannot get and set its FMU state")
         handle = fmi2FMUstate()
         self._inst.call("fmi2GetFMUstate", ctypes.byref(handle))
-        return FMUSnapshot(self, handle, self._k, self._x.copy())
+        return FMUSnapshot(self, handle, self._clock[0], self._x.copy())
 
     def restore(self, snapshot: FMUSnapshot) -> None:
         """Return to ``snapshot`` (``fmi2SetFMUstate``); it must come from this plant."""
         if not isinstance(snapshot, FMUSnapshot) or snapshot._plant_ref() is not self:
             raise ValueError("restore() needs a snapshot taken by save() on this same plant")
         self._inst.call("fmi2SetFMUstate", snapshot.handle)
-        self._k = snapshot.k
+        self._clock[0] = snapshot.k
         self._x[:] = snapshot.state
-        self._needs_reset = False
+        self._broken[0] = False
 
     def close(self) -> None:
         """Free the FMU instance now (otherwise it is freed when the plant is collected)."""
@@ -497,10 +577,10 @@ class FMUPlantBatch(_Common):
         self._IN = np.frombuffer(self._in_buf, dtype=np.float64).reshape(self.n, nu + nw)
         dptr = ctypes.POINTER(fmi2Real)
         base_x = ctypes.addressof(self._x_buf)
-        base_in = ctypes.addressof(self._in_buf)
         self._x_ptrs = [ctypes.cast(base_x + 8 * nx * i, dptr) for i in range(self.n)]
-        self._in_ptrs = [ctypes.cast(base_in + 8 * (nu + nw) * i, dptr) for i in range(self.n)]
-        self._k = np.zeros(self.n, dtype=np.int64)
+        self._k_buf = (ctypes.c_longlong * self.n)()  # step counters, read by the C stepper
+        self._k = np.frombuffer(self._k_buf, dtype=np.int64)
+        self._stepper = self._make_stepper(self._insts, self._in_buf, self._x_buf, self._k_buf)
         self._broken = np.zeros(self.n, dtype=bool)
         if x0 is None:
             x0 = [self._lib.variables[name].start for name in spec.state_names]
@@ -548,23 +628,14 @@ class FMUPlantBatch(_Common):
             self._IN[:, nu:] = self.disturbance_nominal
         else:
             self._IN[:, nu:] = self.disturbance_nominal + np.asarray(w, dtype=np.float64)
-        dt, dt_c, t_c = self._dt, self._dt_c, self._t_c
-        vr_in, n_in, vr_x, n_x = self._vr_in, self._n_in, self._vr_x, self._n_x
-        ks = self._k.tolist()
         failures: list[str] = []
-        for i, inst in enumerate(self._insts):
-            comp = inst.c_component
-            status = inst.set_real(comp, vr_in, n_in, self._in_ptrs[i])
-            if status <= 1:
-                t_c.value = ks[i] * dt
-                status = inst.do_step(comp, t_c, dt_c, _TRUE)
-                if status <= 1:
-                    status = inst.get_real(comp, vr_x, n_x, self._x_ptrs[i])
-                    if status <= 1:
-                        continue
-            # Every instance steps on its own: the others go on, the failing one needs a reset.
-            self._broken[i] = True
-            failures.append(f"instance {i}: {inst.fail('step', status)}")
+        if _fmi_fast.step_all(self._stepper):  # every instance steps on its own
+            names = {1: "fmi2SetReal", 2: "fmi2DoStep", 3: "fmi2GetReal"}
+            for i, code in enumerate(self._status):
+                if code:  # the failing instance needs a reset; the others went on
+                    self._broken[i] = True
+                    err = self._insts[i].fail(names[code // 10], code % 10)
+                    failures.append(f"instance {i}: {err}")
         self._k[~self._broken] += 1
         if failures:
             raise FMUError("; ".join(failures))

@@ -299,3 +299,30 @@ def test_any_mapping_of_the_fmu_variables_works() -> None:
     hot = plant.step([300.0], [2.0])
     ref = cstr_plant(x0=[0.5, 350.0]).step([300.0], [0.0, 2.0])
     assert np.array_equal(hot, ref)
+
+
+def test_a_failed_step_on_the_fast_path_is_reported_and_needs_reset() -> None:
+    from fmpy.fmi2 import fmi2Integer, fmi2ValueReference
+
+    plant = cstr_plant(x0=[0.9, 354.9])
+    inst = plant._inst
+    inst.call("fmi2Reset")  # re-initialize by hand with max_steps = 2 (an Integer parameter)
+    inst.call("fmi2SetInteger", (fmi2ValueReference * 1)(0), 1, (fmi2Integer * 1)(2))
+    inst.call("fmi2SetReal", plant._vr_x, plant._n_x, plant._x_buf)
+    inst.call("fmi2SetupExperiment", 0, 0.0, 0.0, 0, 0.0)
+    inst.call("fmi2EnterInitializationMode")
+    inst.call("fmi2ExitInitializationMode")
+    with pytest.raises(FMUError, match="fmi2DoStep returned Error.*max_steps reached"):
+        plant.step([315.0])
+    with pytest.raises(FMUError, match="call reset"):
+        plant.step([315.0])
+    plant.reset([0.5, 350.0])  # reset restores the defaults, max_steps included
+    assert np.isfinite(plant.step([315.0])).all()
+
+
+def test_fast_and_full_step_paths_agree() -> None:
+    fast = cstr_plant(x0=[0.6, 351.0])
+    full = cstr_plant(x0=[0.6, 351.0])
+    for u, w in (([300.0], None), ([310.0], [0.05, -1.0]), ([290.0], None)):
+        assert np.array_equal(fast.step(u, w), FMUPlant.step(full, u, w))
+    assert fast.t == full.t
