@@ -14,7 +14,8 @@ status codes. The three calls are made from C by the small extension :mod:`plant
 which receives the addresses of the functions FMPy resolved (one Python-level call per step, or
 one per batch for :class:`FMUPlantBatch`, instead of three ctypes calls per instance); the rest
 (validation, error reporting, reset, snapshots) goes through ctypes. Setting an arbitrary
-state uses the standard sequence ``fmi2Reset`` → parameters → states → setup → initialize, because FMI allows setting states only before initialization completes.
+state uses the standard sequence ``fmi2Reset`` → parameters → states → setup → initialize,
+because FMI allows setting states only before initialization completes.
 
 Errors. A non-OK status from the FMU raises :class:`FMUError` with the FMU's own log message (e.g.
 ``fmi2SetReal: Tc = nan is not finite``). After such an error the instance must be ``reset`` before
