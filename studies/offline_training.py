@@ -422,16 +422,28 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, help="override the preset's number of runs")
 
 
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``offline-training`` on a ``study`` sub-command's subparsers."""
-    p = subparsers.add_parser(
-        STUDY, help="train PPO with the CIS; training curves (Fig. 5) and failure rates (Table 2)"
-    )
+def register_study(
+    subparsers: Any, name: str, help: str, cls: type, preset_folder: str, run: Callable[[Any], Any]
+) -> argparse.ArgumentParser:
+    """Register an offline study ``name`` with the common options; ``run(config)`` runs it."""
+    p = subparsers.add_parser(name, help=help)
     add_common_arguments(p)
 
-    def run(args: argparse.Namespace) -> int:
-        main(config_from_args(OfflineTrainingConfig, "offline_training", args))
+    def handler(args: argparse.Namespace) -> int:
+        run(config_from_args(cls, preset_folder, args))
         return 0
 
-    p.set_defaults(func=run)
+    p.set_defaults(func=handler)
     return p
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``offline-training`` on a ``study`` sub-command's subparsers."""
+    return register_study(
+        subparsers,
+        STUDY,
+        "train PPO with the CIS; training curves (Fig. 5) and failure rates (Table 2)",
+        OfflineTrainingConfig,
+        "offline_training",
+        main,
+    )

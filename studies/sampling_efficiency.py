@@ -32,11 +32,10 @@ from studies.evaluation import EvalConfig
 from studies.offline_training import (
     _backend,
     _check_steps,
-    add_common_arguments,
     check_study_basics,
-    config_from_args,
     load_safe_set,
     prepare_test_states,
+    register_study,
 )
 from studies.sweep import Task, run_sweep
 
@@ -279,14 +278,11 @@ def _print_table(results: dict[str, Any], cfg: SamplingEfficiencyConfig) -> None
 
 def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sampling-efficiency`` on a ``study`` sub-command's subparsers."""
-    p = subparsers.add_parser(
-        STUDY, help="failure rate with vs without the CIS at growing dataset sizes (Table 3)"
+    return register_study(
+        subparsers,
+        STUDY,
+        "failure rate with vs without the CIS at growing dataset sizes (Table 3)",
+        SamplingEfficiencyConfig,
+        "sampling_efficiency",
+        main,
     )
-    add_common_arguments(p)
-
-    def run(args: argparse.Namespace) -> int:
-        main(config_from_args(SamplingEfficiencyConfig, "sampling_efficiency", args))
-        return 0
-
-    p.set_defaults(func=run)
-    return p
