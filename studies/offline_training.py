@@ -161,7 +161,7 @@ def load_safe_set(path: str | Path, spec: PlantSpec) -> tuple[Polytope, str]:
     p = Path(path)
     if not p.exists():
         raise ConfigError(
-            f"set file {p} does not exist; compute the CIS first (plantsim study sets) or set "
+            f"set file {p} does not exist; compute the CIS first (plantsim sets compute) or set "
             "set_file"
         )
     try:
