@@ -63,3 +63,27 @@ def test_xml_start_values_equal_the_c_defaults(cstr_fmu: Path, tmp_path: Path) -
             assert got == type(got)(v.start), v.name
     finally:
         slave.freeInstance()
+
+
+def test_fmpy_rebuilds_the_shipped_source(cstr_fmu: Path, tmp_path: Path) -> None:
+    """The FMU ships sources/cstr.c: FMPy's own (cmake) build makes a working binary from it."""
+    import numpy as np
+    from fmpy import extract, simulate_fmu
+    from fmpy.build import build_platform_binary
+
+    from plantsim.fmu_plant import cstr_plant
+
+    unzipped = Path(extract(str(cstr_fmu), str(tmp_path / "src")))
+    for lib in (unzipped / "binaries").rglob("*.so"):
+        lib.unlink()
+    build_platform_binary(str(unzipped))
+    assert list((unzipped / "binaries").rglob("CSTR.so"))
+    res = simulate_fmu(
+        str(unzipped),
+        stop_time=0.3,
+        output_interval=0.1,
+        start_values={"cA": 0.6, "T": 349.0, "Tc": 305.0},
+    )
+    plant = cstr_plant(x0=[0.6, 349.0])
+    ours = np.array([plant.step([305.0]) for _ in range(3)])
+    np.testing.assert_allclose(np.stack([res["cA"][1:], res["T"][1:]], 1), ours, rtol=1e-9)
