@@ -326,3 +326,20 @@ def test_fast_and_full_step_paths_agree() -> None:
     for u, w in (([300.0], None), ([310.0], [0.05, -1.0]), ([290.0], None)):
         assert np.array_equal(fast.step(u, w), FMUPlant.step(full, u, w))
     assert fast.t == full.t
+
+
+def test_serialized_fmu_state_round_trips() -> None:
+    """fmi2SerializeFMUstate / fmi2DeSerializeFMUstate through FMPy's own bindings."""
+    plant = cstr_plant(x0=[0.7, 347.0])
+    plant.step([305.0])
+    slave = plant._inst.slave
+    blob = slave.serializeFMUstate(slave.getFMUstate())
+    after = plant.step([310.0])
+    state = slave.deSerializeFMUstate(blob)
+    slave.setFMUstate(state)
+    plant._clock[0] = 1  # the plant's own clock is not part of the FMU state
+    assert np.array_equal(plant.step([310.0]), after)
+    from fmpy.fmi1 import FMICallException
+
+    with pytest.raises(FMICallException, match="fmi2DeSerializeFMUstate"):
+        slave.deSerializeFMUstate(bytes(blob[:-3]))  # a truncated blob is refused
