@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,11 +28,14 @@ class Certified:
         u_applied: the input to apply, shape ``(n_u,)``.
         intervened: True when ``u_applied`` is not the proposed input.
         reason: why (empty when the proposal was accepted as it was).
+        record: the supervisor's full decision record, if it keeps one (e.g. a
+            :class:`controllers.supervisor.Decision`); the runner stores it per step.
     """
 
     u_applied: NDArray[np.float64]
     intervened: bool
     reason: str = ""
+    record: Any = None
 
 
 @runtime_checkable

@@ -237,6 +237,7 @@ class CISPPO:
         self._ret_rms = RunningMeanStd(shape=())
         """Reward-scale statistics for online updates without a training env (see load)."""
         self._episodes_done = 0
+        self._np_actor: _NumpyActor | None = None
         # SB3 draws from the global torch/numpy generators; each agent keeps its own streams, so
         # agents built or trained in any interleaving in one process give the same numbers.
         self._rng = _capture_rng()
@@ -289,6 +290,7 @@ class CISPPO:
             self._rng = _capture_rng()
             _restore_rng(outside)
         self._episodes_done += episodes
+        self._np_actor = None
         return self.episode_scores[start:]
 
     # -- acting ---------------------------------------------------------------------------------
@@ -298,6 +300,32 @@ class CISPPO:
         with th.no_grad():
             a = self.model.policy._predict(th.as_tensor(obs), deterministic=True).numpy()
         return unscale_action(a, self.spec.U)
+
+    def act(self, x: ArrayLike) -> NDArray[np.float64]:
+        """Deterministic input ``u`` ``(n_u,)`` for one state ``x`` ``(n_x,)`` — the fast path.
+
+        The policy mean evaluated in numpy (float64) from a snapshot of the actor's weights, taken
+        again after every :meth:`train` / :meth:`update` / :meth:`online_update`; it agrees with
+        :meth:`act_batch` (torch, float32) to float32 round-off (tested) at a fraction of the cost
+        of a torch call for one state (``benchmarks/bench_supervisor.py``).
+        """
+        return self._actor().act(x)
+
+    def sample(self, x: ArrayLike, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
+        """``n`` inputs ``(n, n_u)`` drawn from the stochastic policy at one state ``x``.
+
+        ``a ~ N(μ(x), diag(exp(log_std))²)`` with ``rng`` (not torch's generator, so a supervisor's
+        draws are reproducible on their own), then mapped onto ``U`` as in training (clipped).
+        """
+        actor = self._actor()
+        mu = actor.mean(scale_state(x, self.spec.X))
+        a = mu + actor.std * rng.standard_normal((int(n), self.spec.n_u))
+        return unscale_action(a, self.spec.U)
+
+    def _actor(self) -> _NumpyActor:
+        if self._np_actor is None:
+            self._np_actor = _NumpyActor(self.model.policy, self.spec)
+        return self._np_actor
 
     def as_controller(self) -> PPOController:
         """This policy as a :class:`~controllers.base.Controller` (deterministic action)."""
@@ -374,7 +402,103 @@ class CISPPO:
             m.rollout_buffer, m.n_epochs, m.normalize_advantage = saved
             self._rng = _capture_rng()
             _restore_rng(outside)
+            self._np_actor = None
         return {k_: float(v) for k_, v in m.logger.name_to_value.items() if k_.startswith("train/")}
+
+    def online_update(
+        self,
+        x: ArrayLike,
+        u: ArrayLike,
+        r: ArrayLike,
+        x_next: ArrayLike,
+        *,
+        learning_rate: float,
+        n_epochs: int,
+        anchor_x: ArrayLike | None = None,
+        anchor_u: ArrayLike | None = None,
+        anchor_weight: float = 0.0,
+    ) -> dict[str, float]:
+        """One online update from ``k`` tuples ``(x, u, r, x̂')`` — the Safety Supervisor's
+        retraining step (paper Sec. 3.2, Alg. 2), written on SB3's public policy API.
+
+        The loss is SB3's PPO loss on one-step segments — clipped surrogate with
+        ``A = r̃ + γ V(x_next) - V(x)`` (``r̃`` the reward scaled as in training), plus
+        ``vf_coef`` times the value loss against ``r̃ + γ V(x_next)`` — and, when
+        ``anchor_weight > 0``, an anchor term beyond the paper:
+        ``anchor_weight · mean ‖μ(x_a) - a_a‖²`` over anchor states ``x_a`` with their
+        known-safe actions ``a_a`` (in ``[-1, 1]`` action units). The anchor is what keeps an update
+        at one state from moving the policy everywhere else: the network is global, and plain PPO
+        updates at single states were measured to make the agent worse overall.
+
+        Advantages are normalized over the ``k`` tuples when they differ (safe and unsafe samples
+        at one state then get advantages of opposite sign); when all are alike (every sample
+        unsafe) the raw advantage is used, which lowers the probability of all of them.
+
+        Each call builds its own Adam optimizer (SB3's settings, ``eps = 1e-5``): no optimizer state
+        carries from one online update to the next, so a saved agent continues exactly.
+
+        Args:
+            x, u, r, x_next: the tuples, as in :meth:`update` (physical units, unscaled rewards).
+            learning_rate: Adam step size of this update.
+            n_epochs: full-batch gradient steps.
+            anchor_x: anchor states ``(m, n_x)``; anchor_u: their safe inputs ``(m, n_u)``.
+            anchor_weight: weight of the anchor term (0: the plain PPO loss).
+
+        Returns:
+            ``policy_loss``, ``value_loss``, ``anchor_loss``, ``approx_kl`` of the last epoch.
+        """
+        spec, m = self.spec, self.model
+        xa = np.asarray(x, dtype=np.float64).reshape(-1, spec.n_x)
+        k = len(xa)
+        obs = th.as_tensor(scale_state(xa, spec.X))
+        act = th.as_tensor(scale_action(u, spec.U))
+        rew = th.as_tensor(
+            (np.asarray(r, dtype=np.float64).reshape(k) * self.reward_scale()).astype(np.float32)
+        )
+        obs_next = th.as_tensor(
+            scale_state(np.asarray(x_next, dtype=np.float64).reshape(k, spec.n_x), spec.X)
+        )
+        policy = m.policy
+        gamma, clip = float(m.gamma), float(self.config.clip_range)
+        use_anchor = anchor_weight > 0 and anchor_x is not None and len(anchor_x) > 0
+        if use_anchor:
+            ax = th.as_tensor(scale_state(np.asarray(anchor_x, np.float64), spec.X))
+            au = th.as_tensor(scale_action(anchor_u, spec.U))
+        th.set_num_threads(1)
+        with unchecked_distributions():
+            with th.no_grad():
+                v_old, logp_old, _ = policy.evaluate_actions(obs, act)
+                target = rew + gamma * policy.predict_values(obs_next).flatten()
+                adv = target - v_old.flatten()
+                if k > 1 and float(adv.std()) > 1e-8:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            opt = th.optim.Adam(policy.parameters(), lr=float(learning_rate), eps=1e-5)
+            stats: dict[str, float] = {}
+            for _ in range(int(n_epochs)):
+                values, logp, _ = policy.evaluate_actions(obs, act)
+                ratio = th.exp(logp - logp_old)
+                pg = -th.min(adv * ratio, adv * th.clamp(ratio, 1 - clip, 1 + clip)).mean()
+                vloss = th.nn.functional.mse_loss(target, values.flatten())
+                loss = pg + self.config.vf_coef * vloss
+                aloss = th.zeros(())
+                if use_anchor:
+                    mu = policy.get_distribution(ax).distribution.mean
+                    aloss = ((mu - au) ** 2).sum(dim=1).mean()
+                    loss = loss + anchor_weight * aloss
+                opt.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(policy.parameters(), self.config.max_grad_norm)
+                opt.step()
+                with th.no_grad():
+                    lr_ = logp - logp_old
+                    stats = {
+                        "policy_loss": float(pg),
+                        "value_loss": float(vloss),
+                        "anchor_loss": float(aloss),
+                        "approx_kl": float(((th.exp(lr_) - 1) - lr_).mean()),
+                    }
+        self._np_actor = None
+        return stats
 
     # -- persistence ------------------------------------------------------------------------------
     def save(self, folder: str | os.PathLike[str]) -> Path:
@@ -466,6 +590,50 @@ def _restore_rng(state: tuple[Any, Any, Any]) -> None:
     random.setstate(state[2])
 
 
+class _NumpyActor:
+    """The deterministic policy ``μ(o)`` of an SB3 ``MlpPolicy`` (tanh MLP, then ``action_net``)
+    evaluated with numpy from a snapshot of its weights, and the state-independent std."""
+
+    def __init__(self, policy: Any, spec: PlantSpec) -> None:
+        layers = [mod for mod in policy.mlp_extractor.policy_net if isinstance(mod, th.nn.Linear)]
+        acts = [mod for mod in policy.mlp_extractor.policy_net if not isinstance(mod, th.nn.Linear)]
+        if not all(isinstance(a, th.nn.Tanh) for a in acts) or len(acts) != len(layers):
+            raise TypeError("the fast actor expects a tanh MLP policy (SB3 MlpPolicy default)")
+        layers.append(policy.action_net)
+        self._W = [lay.weight.detach().numpy().astype(np.float64).T.copy() for lay in layers]
+        self._b = [lay.bias.detach().numpy().astype(np.float64).copy() for lay in layers]
+        self.std = np.exp(policy.log_std.detach().numpy().astype(np.float64))
+        # one-state fast path: o = 2 (x - lo) / width - 1 and u = lo + (clip(a) + 1) / 2 width
+        X, U = spec.X, spec.U
+        self._o_scale, self._o_shift = 2.0 / X.width, -2.0 * X.lo / X.width - 1.0
+        self._u_lo, self._u_half = U.lo, 0.5 * U.width
+        self._n_x = spec.n_x
+
+    def act(self, x: ArrayLike) -> NDArray[np.float64]:
+        """The deterministic input (physical units) at one state ``x`` ``(n_x,)``."""
+        h = np.asarray(x, dtype=np.float64)
+        if h.shape != (self._n_x,):
+            raise ValueError(f"a state of shape ({self._n_x},) is expected, got {h.shape}")
+        # the observation is float32 in SB3; rounding it the same way keeps act == act_batch
+        h = (h * self._o_scale + self._o_shift).astype(np.float32).astype(np.float64)
+        last = len(self._W) - 1
+        for i in range(len(self._W)):
+            h = h @ self._W[i] + self._b[i]
+            if i < last:
+                h = np.tanh(h)
+        a = np.minimum(np.maximum(h, -1.0), 1.0)
+        return self._u_lo + (a + 1.0) * self._u_half
+
+    def mean(self, obs: ArrayLike) -> NDArray[np.float64]:
+        h = np.asarray(obs, dtype=np.float64).reshape(-1, self._W[0].shape[0])
+        last = len(self._W) - 1
+        for i, (W, b) in enumerate(zip(self._W, self._b, strict=True)):
+            h = h @ W + b
+            if i < last:
+                h = np.tanh(h)
+        return h
+
+
 class PPOController:
     """A trained :class:`CISPPO` policy as a ``Controller``: ``act(x) -> u`` (deterministic)."""
 
@@ -474,4 +642,4 @@ class PPOController:
 
     def act(self, x: ArrayLike) -> NDArray[np.float64]:
         """Input ``u`` ``(n_u,)`` in ``U`` for state ``x`` ``(n_x,)``."""
-        return self.agent.act_batch(np.asarray(x, dtype=np.float64).reshape(1, -1))[0]
+        return self.agent.act(x)

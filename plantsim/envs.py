@@ -60,6 +60,7 @@ __all__ = [
     "EnvConfig",
     "SafeSet",
     "StageReward",
+    "TransitionRules",
     "scale_state",
     "unscale_action",
     "scale_action",
@@ -203,8 +204,19 @@ class _InitialStates:
         return x0
 
 
-class _Rules:
-    """The paper's reward and state-reset rules on batches (shared by both environments)."""
+class TransitionRules:
+    """The paper's reward and state-reset rules on batches: the one copy of them.
+
+    Shared by both environments and by the Safety Supervisor's online retraining
+    (:mod:`controllers.supervisor`), so offline training and online updates score a transition
+    with the same code (paper Sec. 3.1-3.2).
+
+    Args:
+        spec: the plant spec (its box ``X``).
+        safe_set: the set S.
+        config: which set each rule uses, ``r2`` and the episode length.
+        reward_in: ``r1`` as a batched function; ``ConstantReward(config.r1)`` if None.
+    """
 
     def __init__(
         self,
@@ -302,7 +314,7 @@ class CISEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().__init__()
         self.plant = plant
         self.config = config or EnvConfig()
-        self._rules = _Rules(plant.spec, safe_set, self.config, reward_in)
+        self._rules = TransitionRules(plant.spec, safe_set, self.config, reward_in)
         self.observation_space = self._rules.observation_space
         self.action_space = self._rules.action_space
         self._sampler: _InitialStates | None = None
@@ -371,7 +383,7 @@ class CISVecEnv(VecEnv):
     ) -> None:
         self.plant = plant
         self.config = config or EnvConfig()
-        self._rules = _Rules(plant.spec, safe_set, self.config, reward_in)
+        self._rules = TransitionRules(plant.spec, safe_set, self.config, reward_in)
         super().__init__(plant.n, self._rules.observation_space, self._rules.action_space)
         n, n_x = plant.n, plant.spec.n_x
         self._samplers: list[_InitialStates | None] = [None] * n

@@ -304,6 +304,11 @@ class _Common:
             self._vr_p = (fmi2ValueReference * len(self._params))(*[vr for vr, _ in self._params])
             self._val_p = (fmi2Real * len(self._params))(*[val for _, val in self._params])
 
+    @property
+    def path(self) -> Path:
+        """The ``.fmu`` file this plant was built from."""
+        return self._lib.path
+
     def _make_stepper(self, insts: list[_Instance], in_buf: Any, out_buf: Any, steps: Any) -> Any:
         """Bind the C stepper (plantsim._fmi_fast) to these instances and buffers.
 

@@ -43,6 +43,9 @@ class Trajectory:
         intervened: whether the supervisor changed the input, shape ``(K,)``.
         reasons: the supervisor's reason at each step ("" where it did not intervene).
         spec: the plant specification (names and units).
+        decisions: the supervisor's decision record per step (e.g.
+            :class:`controllers.supervisor.Decision`: source, tries, updates, prediction,
+            margin, reason, time); empty without a supervisor that keeps records.
     """
 
     t: NDArray[np.float64]
@@ -53,6 +56,7 @@ class Trajectory:
     intervened: NDArray[np.bool_]
     spec: PlantSpec
     reasons: tuple[str, ...] = field(default=())
+    decisions: tuple[Any, ...] = field(default=())
 
     @property
     def u(self) -> NDArray[np.float64]:
@@ -177,6 +181,7 @@ def run_closed_loop(
     w = np.zeros((steps, spec.n_w))
     intervened = np.zeros(steps, dtype=bool)
     reasons: list[str] = []
+    records: list[Any] = []
     x[0] = plant.reset(x0)
     for k in range(steps):
         u_prop[k] = controller.act(x[k])
@@ -185,6 +190,8 @@ def run_closed_loop(
             u_app[k] = cert.u_applied
             intervened[k] = cert.intervened
             reasons.append(cert.reason)
+            if cert.record is not None:
+                records.append(cert.record)
         else:
             u_app[k] = u_prop[k]
             reasons.append("")
@@ -203,4 +210,5 @@ def run_closed_loop(
         intervened=intervened,
         spec=spec,
         reasons=tuple(reasons),
+        decisions=tuple(records),
     )
