@@ -26,6 +26,7 @@ demo: $(FMU)
 	$(VENV)/bin/plantsim sets compute --robust
 	$(VENV)/bin/plantsim study offline-training --preset quick
 	$(VENV)/bin/plantsim study sampling-efficiency --preset quick
+	$(VENV)/bin/plantsim study online-stability --preset quick
 
 test: $(FMU)
 	$(VPY) -m pytest

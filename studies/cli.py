@@ -4,6 +4,7 @@
     plantsim sets compute [--robust] [--preset quick|default|paper] [--out DIR]
     plantsim study offline-training [--preset quick|default|paper] [...]
     plantsim study sampling-efficiency [--preset quick|default|paper] [...]
+    plantsim study online-stability [--preset quick|default|paper] [--agent PATH] [...]
     plantsim --help
 
 Each study module registers its own sub-command; unknown arguments are an error naming them.
@@ -55,13 +56,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--steps", type=_positive_int, help="sampling periods per run (default 50)")
     demo.set_defaults(func=_demo)
 
-    from studies import offline_training, sampling_efficiency, sets_study
+    from studies import offline_training, online_stability, sampling_efficiency, sets_study
 
     sets_study.add_cli(sub)
     study = sub.add_parser("study", help="the paper's studies (tables, figures, results.json)")
     studies = study.add_subparsers(dest="study", metavar="STUDY", required=True)
     offline_training.add_cli(studies)
     sampling_efficiency.add_cli(studies)
+    online_stability.add_cli(studies)
     return parser
 
 

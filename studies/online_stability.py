@@ -1,0 +1,507 @@
+"""Online stability (paper Sec. 5.5, Figs. 6-7): the Safety Supervisor online, and a better agent.
+
+One offline agent (by default run 1 of the offline-training study of the same preset) runs
+``episodes`` episodes of ``episode_steps`` steps, one after another, on the CSTR **FMU** under
+the :class:`~controllers.supervisor.SafetySupervisor` (Algorithm 2), learning online as in the
+paper. The model inside the supervisor's check is a *second* FMU instance (or the CasADi model,
+``model = "casadi"``); the backup is the CIS set file's certified table, with the LQR as backup
+controller. Then the offline and the retrained agent are tested **without** supervisor on the
+same seeded test states as the offline study (:mod:`studies.evaluation`).
+
+Reported (``results.json``, every number): episodes that left R — counted from the plant's
+trajectories with the polytope, independently of the supervisor's bookkeeping (must be 0);
+interventions, unsafe proposals, updates, backup uses, the share of unsafe proposals resolved by
+retraining; offline vs retrained failure rates beside the paper's 7.91% → 0.02%; per-step time
+of safe steps and of retraining steps; wall time. Files: ``episodes.csv`` (one row per online
+episode), ``figure_episodes.csv``, ``state_trajectories.png`` (Fig. 6), ``input_trajectories.png``
+(Fig. 7), ``retrained-agent/``, ``test_states.csv``, ``config.json``.
+
+Resumable: the online run is cut into chunks of ``chunk`` episodes; after each, the agent, the
+supervisor's generator and anchors, and the chunk's episode rows are saved atomically
+(``state/``). A rerun continues after the last complete chunk and gives the same numbers as an
+uninterrupted run (tested).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers.lqr import LQRController
+from controllers.ppo import CISPPO
+from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepModel
+from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
+from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.cstr import CSTR_SPEC
+from plantsim.envs import EnvConfig
+from plantsim.io import CorruptFileError, read_json, write_csv_atomic, write_json_atomic
+from studies.evaluation import EvalConfig, failure_rate
+from studies.offline_training import (
+    PRESETS,
+    check_study_basics,
+    load_preset,
+    prepare_test_states,
+)
+from studies.runner import Trajectory, run_closed_loop
+
+__all__ = ["OnlineStabilityConfig", "PAPER", "add_cli", "main"]
+
+STUDY = "online-stability"
+PAPER = {
+    "episodes": 10_000,
+    "episodes_left_R": 0,
+    "offline_failure_percent": 7.91,
+    "retrained_failure_percent": 0.02,
+}
+"""Paper Sec. 5.5: 10,000 online episodes, none left R; run 1 offline 7.91% -> retrained 0.02%."""
+_MODELS = ("fmu", "casadi")
+
+
+@dataclass(frozen=True)
+class OnlineStabilityConfig:
+    """The online-stability study; presets in ``studies/presets/online_stability/``."""
+
+    preset: str = "default"
+    """Name of the result folder ``<out>/online-stability/<preset>``."""
+    episodes: int = 1_000
+    """Online episodes, run one after another with one learning agent (paper: 10,000)."""
+    episode_steps: int = 200
+    """Steps per episode (paper: 200)."""
+    seed: int = 1
+    """Seed of the online episodes' initial states (uniform in R)."""
+    agent: str = ""
+    """A saved agent folder; empty: run 1 of ``<out>/offline-training/<agent_preset>``."""
+    agent_preset: str = ""
+    """Offline-training preset whose run 1 is the default agent; empty: this study's preset."""
+    set_file: str = "results/sets/cis.json"
+    """The CIS set file (with its backup table)."""
+    model: str = "fmu"
+    """The supervisor's model: ``"fmu"`` (a second instance of the plant's FMU) or
+    ``"casadi"`` (CVODES); see :mod:`controllers.safety` for their tolerances."""
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    """Algorithm 2 and its online update."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Reward and reset rules of the online updates: the offline training env's."""
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+    """The failure-rate test of the offline and retrained agents (the offline study's states)."""
+    chunk: int = 250
+    """Episodes between two saved states (resume granularity)."""
+    figure_episodes: int = 2
+    """How many test states are shown in Figs. 6-7 (those where the offline agent fails first)."""
+    out: str = "results"
+    """Results root."""
+
+    def __post_init__(self) -> None:
+        check_study_basics(self.preset, 1, self.seed, 0)
+        for name in ("episodes", "episode_steps", "chunk", "figure_episodes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(
+                    f"OnlineStabilityConfig.{name} must be >= 1, got {getattr(self, name)}"
+                )
+        if self.model not in _MODELS:
+            raise ConfigError(
+                f"OnlineStabilityConfig.model = {self.model!r} is not valid; "
+                f"choose one of: {', '.join(_MODELS)}"
+            )
+        if not (self.episode_steps == self.env.episode_steps == self.evaluation.episode_steps):
+            raise ConfigError(
+                f"episode_steps must agree: study {self.episode_steps}, env "
+                f"{self.env.episode_steps}, evaluation {self.evaluation.episode_steps}"
+            )
+
+    @property
+    def folder(self) -> Path:
+        """Where this study's results go."""
+        return Path(self.out) / STUDY / self.preset
+
+    @property
+    def agent_folder(self) -> Path:
+        """The offline agent to start from."""
+        if self.agent:
+            return Path(self.agent)
+        preset = self.agent_preset or self.preset
+        return Path(self.out) / "offline-training" / preset / "runs" / "run-01-agent"
+
+
+def _load_cis(path: str) -> Any:
+    from plantsim.invariance import load_set
+
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(
+            f"set file {p.resolve()} does not exist; compute it with `plantsim sets compute`"
+        )
+    try:
+        return load_set(p, CSTR_SPEC, robust=False)
+    except (CorruptFileError, ValueError) as e:
+        raise ConfigError(
+            f"set file {p} cannot be used as the CIS of {CSTR_SPEC.name!r}: {e}"
+        ) from e
+
+
+def _load_agent(cfg: OnlineStabilityConfig) -> CISPPO:
+    folder = cfg.agent_folder
+    if not (folder / "agent.json").exists():
+        preset = cfg.agent_preset or cfg.preset
+        raise ConfigError(
+            f"no saved agent in {folder.resolve()}; train one with `plantsim study "
+            f"offline-training --preset {preset} --runs 1` or give --agent PATH"
+        )
+    return CISPPO.load(folder, CSTR_SPEC)
+
+
+def _model(kind: str) -> OneStepModel:
+    from plantsim.fmu_plant import cstr_plant
+
+    if kind == "fmu":
+        return FMUModel(cstr_plant())  # its own instance: never the loop's plant
+    from plantsim.model import cstr_model
+
+    return CasadiPredictor(cstr_model())
+
+
+def _supervisor(cfg: OnlineStabilityConfig, cis: Any, agent: Any, sup_cfg: SupervisorConfig) -> Any:
+    from plantsim.model import cstr_model
+
+    check = NominalCheck(_model(cfg.model), cis.polytope)
+    lqr = LQRController(cstr_model())
+    return SafetySupervisor(check, agent, cis, sup_cfg, backup_controller=lqr, env_config=cfg.env)
+
+
+def _episode_row(e: int, traj: Trajectory, R: Any) -> dict[str, Any]:
+    # the independent count: the plant's states against the polytope itself
+    outside = ~np.asarray(R.contains(traj.x), dtype=bool)
+    src = [d.source for d in traj.decisions]
+    return {
+        "episode": e,
+        "cA0": float(traj.x[0, 0]),
+        "T0": float(traj.x[0, 1]),
+        "left_R": int(outside.any()),
+        "steps_outside_R": int(outside.sum()),
+        "interventions": int(traj.intervened.sum()),
+        "unsafe_proposals": sum(d.source not in ("agent", "outside") for d in traj.decisions),
+        "updates": int(sum(d.updates for d in traj.decisions)),
+        "retrained": src.count("retrained"),
+        "backup_controller": src.count("backup_controller"),
+        "backup_table": src.count("backup_table"),
+        "outside": src.count("outside"),
+        "seconds": float(sum(d.seconds for d in traj.decisions)),
+    }
+
+
+_ROW_KEYS = (
+    "episode cA0 T0 left_R steps_outside_R interventions unsafe_proposals updates retrained "
+    "backup_controller backup_table outside seconds"
+).split()
+
+
+def _digest(a: NDArray[np.float64]) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
+
+
+def _run_online(
+    cfg: OnlineStabilityConfig, cis: Any, agent: CISPPO, x0: NDArray[np.float64]
+) -> tuple[CISPPO, list[dict[str, Any]], dict[str, Any]]:
+    """The online episodes in resumable chunks; returns the final agent, rows and stats."""
+    from tqdm import tqdm
+
+    from plantsim.fmu_plant import cstr_plant
+
+    state = cfg.folder / "state"
+    state.mkdir(parents=True, exist_ok=True)
+    n_chunks = -(-cfg.episodes // cfg.chunk)
+    key = {"config": to_dict(cfg), "x0": _digest(x0), "agent": agent.parameters_digest()}
+    key_hash = hashlib.sha256(repr(sorted(key.items())).encode()).hexdigest()
+    rows: list[dict[str, Any]] = []
+    stats = SupervisorStats()
+    done, sup_state = 0, None
+    for c in range(n_chunks):  # find the last complete chunk of this exact run
+        f = state / f"chunk-{c:04d}.json"
+        if not f.exists():
+            break
+        try:
+            doc = read_json(f)
+        except CorruptFileError:
+            break
+        agent_dir = state / f"agent-{c:04d}"
+        if doc.get("key") != key_hash or not (agent_dir / "agent.json").exists():
+            break
+        rows.extend(doc["rows"])
+        stats = SupervisorStats(**doc["stats"])
+        sup_state = (agent_dir, doc["supervisor_state"])
+        done = c + 1
+    if done and sup_state is not None:
+        agent = CISPPO.load(sup_state[0], CSTR_SPEC)
+        print(f"resuming {STUDY} after {done * cfg.chunk} episodes", file=sys.stderr)
+    sup = _supervisor(cfg, cis, agent, cfg.supervisor)
+    if sup_state is not None:
+        sup.set_rng_state(sup_state[1])
+    sup.stats = stats
+    plant = cstr_plant()
+    bar = tqdm(total=cfg.episodes, initial=len(rows), desc=STUDY, unit="ep", mininterval=1.0)
+    for c in range(done, n_chunks):
+        lo, hi = c * cfg.chunk, min((c + 1) * cfg.chunk, cfg.episodes)
+        chunk_rows = []
+        for e in range(lo, hi):
+            sup.reset()
+            traj = run_closed_loop(plant, agent, x0[e], cfg.episode_steps, supervisor=sup)
+            chunk_rows.append(_episode_row(e, traj, cis.polytope))
+            bar.update(1)
+        agent.save(state / f"agent-{c:04d}")
+        write_json_atomic(
+            state / f"chunk-{c:04d}.json",
+            {
+                "key": key_hash,
+                "rows": chunk_rows,
+                "stats": dict(sup.stats.__dict__),
+                "supervisor_state": sup.rng_state(),
+            },
+        )
+        if c >= 1:  # keep the two latest agents only
+            shutil.rmtree(state / f"agent-{c - 1:04d}", ignore_errors=True)
+        rows.extend(chunk_rows)
+    bar.close()
+    return agent, rows, sup.stats.to_dict()
+
+
+def _figure_runs(
+    cfg: OnlineStabilityConfig, cis: Any, agents: dict[str, CISPPO], x0: NDArray[np.float64]
+) -> dict[str, list[Trajectory]]:
+    """Figs. 6-7: each agent from the same states under a supervisor that does not learn
+    (``max_itr = 0``), so the figure shows the agent itself plus where the backup stepped in."""
+    from dataclasses import replace
+
+    from plantsim.fmu_plant import cstr_plant
+
+    plant = cstr_plant()
+    out: dict[str, list[Trajectory]] = {}
+    for name, agent in agents.items():
+        sup = _supervisor(cfg, cis, agent, replace(cfg.supervisor, max_itr=0))
+        out[name] = [
+            run_closed_loop(plant, agent, x, cfg.episode_steps, supervisor=sup) for x in x0
+        ]
+    return out
+
+
+def main(config: OnlineStabilityConfig | None = None) -> Path:
+    """Run (or resume) the study and write its results; returns the results folder."""
+    cfg = config or OnlineStabilityConfig()
+    t_start = time.perf_counter()
+    cis = _load_cis(cfg.set_file)  # fail fast, before any work
+    offline = _load_agent(cfg)
+    folder = cfg.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(folder / "config.json", to_dict(cfg))
+    R = cis.polytope
+    test_path, test_digest = prepare_test_states(folder, R, cfg.evaluation)
+    x_test = np.loadtxt(test_path, delimiter=",", skiprows=1, ndmin=2)
+    from plantsim.fmu_plant import cstr_batch
+
+    test_plant = cstr_batch(min(cfg.evaluation.batch, len(x_test)))
+    f_off = failure_rate(offline.act_batch, test_plant, R, x_test, cfg.episode_steps)
+    x0 = np.asarray(R.sample(np.random.default_rng(cfg.seed), cfg.episodes), dtype=np.float64)
+    t0 = time.perf_counter()
+    learner = CISPPO.load(cfg.agent_folder, CSTR_SPEC)
+    retrained, rows, stats = _run_online(cfg, cis, learner, x0)
+    t_online = time.perf_counter() - t0
+    retrained.save(folder / "retrained-agent")
+    f_re = failure_rate(retrained.act_batch, test_plant, R, x_test, cfg.episode_steps)
+
+    write_csv_atomic(folder / "episodes.csv", _ROW_KEYS, [[r[k] for k in _ROW_KEYS] for r in rows])
+    failing = np.flatnonzero(f_off.failed)
+    pick = list(failing[: cfg.figure_episodes])
+    pick += [i for i in range(len(x_test)) if i not in pick][: cfg.figure_episodes - len(pick)]
+    fig_x0 = x_test[pick]
+    runs = _figure_runs(cfg, cis, {"offline": offline, "retrained": retrained}, fig_x0)
+    _write_figure_csv(folder / "figure_episodes.csv", runs)
+    _plot(folder, runs, cis, cfg)
+
+    n_left = sum(r["left_R"] for r in rows)
+    results = {
+        "study": STUDY,
+        "config": to_dict(cfg),
+        "set_file": cfg.set_file,
+        "set_sha256": hashlib.sha256(Path(cfg.set_file).read_bytes()).hexdigest(),
+        "agent": str(cfg.agent_folder),
+        "agent_digest_offline": offline.parameters_digest(),
+        "agent_digest_retrained": retrained.parameters_digest(),
+        "test_states": test_path.name,
+        "test_states_sha256": test_digest,
+        "supervisor_check": _supervisor(cfg, cis, offline, cfg.supervisor).check.describe(),
+        "online": {
+            "episodes": cfg.episodes,
+            "episodes_left_R": int(n_left),
+            "steps_outside_R": int(sum(r["steps_outside_R"] for r in rows)),
+            "interventions": int(sum(r["interventions"] for r in rows)),
+            **stats,
+            "wall_seconds": t_online,
+        },
+        "failure_rate_percent": {
+            "offline": 100 * f_off.rate,
+            "retrained": 100 * f_re.rate,
+            "n_test": f_off.n_episodes,
+            "n_failed_offline": f_off.n_failed,
+            "n_failed_retrained": f_re.n_failed,
+        },
+        "figure_test_state_indices": [int(i) for i in pick],
+        "paper": PAPER,
+        "wall_seconds_total": time.perf_counter() - t_start,
+    }
+    write_json_atomic(folder / "results.json", results)
+    _print(results, cfg)
+    return folder
+
+
+def _write_figure_csv(path: Path, runs: dict[str, list[Trajectory]]) -> None:
+    rows = []
+    for name, trajs in runs.items():
+        for j, tr in enumerate(trajs):
+            for k in range(tr.steps + 1):
+                last = k == tr.steps
+                d = None if last else tr.decisions[k]
+                rows.append(
+                    [
+                        name,
+                        j,
+                        k,
+                        *map(float, tr.x[k]),
+                        float("nan") if last else float(tr.u_applied[k, 0]),
+                        "" if d is None else d.source,
+                    ]
+                )
+    write_csv_atomic(path, ["agent", "episode", "k", "cA", "T", "Tc", "source"], rows)
+
+
+def _plot(
+    folder: Path, runs: dict[str, list[Trajectory]], cis: Any, cfg: OnlineStabilityConfig
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from plantsim.io import save_figure_atomic
+
+    X = CSTR_SPEC.X
+    V = cis.polytope.vertices()
+    colors = {"offline": "C1", "retrained": "C0"}
+    styles = ["-", "--", ":", "-."]
+    fig, ax = plt.subplots(figsize=(6.4, 5.0))
+    ax.fill(V[:, 1], V[:, 0], color="0.85", label="CIS R", zorder=0)
+    ax.plot(*np.r_[V, V[:1]][:, ::-1].T, color="0.4", lw=1.0, zorder=1)
+    for name, trajs in runs.items():
+        for j, tr in enumerate(trajs):
+            ls = styles[j % len(styles)]
+            ax.plot(tr.x[:, 1], tr.x[:, 0], ls, color=colors[name], lw=1.2,
+                    label=f"{name} agent, episode {j + 1}")  # fmt: skip
+            marks = list(range(min(10, tr.steps))) + [tr.steps]
+            ax.plot(tr.x[marks, 1], tr.x[marks, 0], "o", ms=3, color=colors[name])
+            for k in (0, tr.steps):
+                ax.annotate(str(k), (tr.x[k, 1], tr.x[k, 0]), fontsize=7,
+                            xytext=(3, 3), textcoords="offset points")  # fmt: skip
+            iv = np.flatnonzero(tr.intervened)
+            if iv.size:
+                first = name == "offline" and j == 0
+                ax.plot(tr.x[iv, 1], tr.x[iv, 0], "x", color="C3", ms=6, mew=1.5,
+                        label="backup stepped in" if first else None)  # fmt: skip
+    ax.set_xlim(X.lo[1], X.hi[1])
+    ax.set_ylim(X.lo[0], X.hi[0])
+    ax.set_xlabel("$T$ (K)")
+    ax.set_ylabel("$c_A$ (mol/L)")
+    ax.set_title(f"State trajectories, offline vs retrained agent (paper Fig. 6; {cfg.preset})")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    save_figure_atomic(fig, folder / "state_trajectories.png", dpi=150)
+    plt.close(fig)
+
+    n = len(next(iter(runs.values())))
+    fig, axes = plt.subplots(n, 1, figsize=(6.4, 2.4 * n), sharex=True, squeeze=False)
+    U = CSTR_SPEC.U
+    for j in range(n):
+        ax = axes[j, 0]
+        for name, trajs in runs.items():
+            tr = trajs[j]
+            k = np.arange(tr.steps)
+            ax.step(k, tr.u_applied[:, 0], where="post", color=colors[name], lw=1.0,
+                    label=f"{name} agent")  # fmt: skip
+            iv = np.flatnonzero(tr.intervened)
+            if iv.size:
+                ax.plot(iv, tr.u_applied[iv, 0], "x", color="C3", ms=5,
+                        label="backup stepped in" if name == "offline" else None)  # fmt: skip
+        ax.set_ylim(U.lo[0] - 1, U.hi[0] + 1)
+        ax.set_ylabel("$T_c$ (K)")
+        ax.set_title(f"episode {j + 1}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1, 0].set_xlabel("time step k (dt = 0.1 min)")
+    fig.suptitle(f"Input trajectories, offline vs retrained agent (paper Fig. 7; {cfg.preset})")
+    fig.tight_layout()
+    save_figure_atomic(fig, folder / "input_trajectories.png", dpi=150)
+    plt.close(fig)
+
+
+def _print(results: dict[str, Any], cfg: OnlineStabilityConfig) -> None:
+    on, fr = results["online"], results["failure_rate_percent"]
+    print(
+        f"\nOnline stability ({cfg.preset}: {on['episodes']} episodes x {cfg.episode_steps} steps)"
+    )
+    print(f"episodes that left R      {on['episodes_left_R']:>8}   (paper: 0 of 10,000)")
+    print(f"unsafe proposals          {on['unsafe_proposals']:>8}")
+    print(
+        f"  resolved by retraining  {on['resolved_by_retraining']:>8}   "
+        f"({on['resolved_share']:.1%})"
+    )
+    print(f"  backup controller       {on['backup_controller']:>8}")
+    print(f"  backup table            {on['backup_table']:>8}")
+    print(f"online updates            {on['updates']:>8}")
+    print(
+        f"failure rate offline      {fr['offline']:>7.2f}%   (paper 7.91%)\n"
+        f"failure rate retrained    {fr['retrained']:>7.2f}%   (paper 0.02%)"
+    )
+    print(
+        f"per step: safe {1e6 * on['mean_seconds_safe_step']:.1f} µs, "
+        f"unsafe {1e3 * on['mean_seconds_unsafe_step']:.1f} ms; "
+        f"online wall {on['wall_seconds']:.0f} s"
+    )
+    print(f"results: {cfg.folder}", file=sys.stderr)
+
+
+def config_from_args(args: argparse.Namespace) -> OnlineStabilityConfig:
+    """The preset named on the command line, with the overrides given there."""
+    cfg = load_preset(OnlineStabilityConfig, "online_stability", args.preset)
+    changes: dict[str, Any] = {}
+    for name in ("agent", "set_file", "out", "episodes", "model"):
+        v = getattr(args, name)
+        if v is not None:
+            changes[name] = v
+    return from_dict(OnlineStabilityConfig, {**to_dict(cfg), **changes}) if changes else cfg
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``online-stability`` on a ``study`` sub-command's subparsers."""
+    p = subparsers.add_parser(
+        STUDY, help="Safety Supervisor online: exits from R, retraining, Figs. 6-7"
+    )
+    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
+    p.add_argument("--agent", help="saved agent folder (default: run 1 of offline-training)")
+    p.add_argument("--set-file", help="CIS set file (default results/sets/cis.json)")
+    p.add_argument("--out", help="results root (default results)")
+    p.add_argument("--episodes", type=int, help="override the preset's number of episodes")
+    p.add_argument("--model", choices=_MODELS, help="the supervisor's model (default fmu)")
+
+    def handler(args: argparse.Namespace) -> int:
+        main(config_from_args(args))
+        return 0
+
+    p.set_defaults(func=handler)
+    return p
