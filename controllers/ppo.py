@@ -445,16 +445,18 @@ class CISPPO:
             anchor_weight: weight of the anchor term (0: the plain PPO loss).
 
         Returns:
-            ``policy_loss``, ``value_loss``, ``anchor_loss``, ``approx_kl`` of the last epoch.
+            ``policy_loss``, ``value_loss``, ``anchor_loss``, ``approx_kl`` of the last epoch and
+            ``rolled_back`` (1.0 when the update made a parameter non-finite and was undone).
         """
         spec, m = self.spec, self.model
         xa = np.asarray(x, dtype=np.float64).reshape(-1, spec.n_x)
         k = len(xa)
         obs = th.as_tensor(scale_state(xa, spec.X))
         act = th.as_tensor(scale_action(u, spec.U))
-        rew = th.as_tensor(
-            (np.asarray(r, dtype=np.float64).reshape(k) * self.reward_scale()).astype(np.float32)
-        )
+        # scaled and clipped as RewardNormalizer does in training
+        scaled = np.asarray(r, dtype=np.float64).reshape(k) * self.reward_scale()
+        clip_r = RewardNormalizer.clip_reward
+        rew = th.as_tensor(np.clip(scaled, -clip_r, clip_r).astype(np.float32))
         obs_next = th.as_tensor(
             scale_state(np.asarray(x_next, dtype=np.float64).reshape(k, spec.n_x), spec.X)
         )
@@ -473,7 +475,8 @@ class CISPPO:
                 if k > 1 and float(adv.std()) > 1e-8:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
             opt = th.optim.Adam(policy.parameters(), lr=float(learning_rate), eps=1e-5)
-            stats: dict[str, float] = {}
+            stats: dict[str, float] = {"rolled_back": 0.0}
+            before = {n: p.detach().clone() for n, p in policy.state_dict().items()}
             for _ in range(int(n_epochs)):
                 values, logp, _ = policy.evaluate_actions(obs, act)
                 ratio = th.exp(logp - logp_old)
@@ -496,7 +499,12 @@ class CISPPO:
                         "value_loss": float(vloss),
                         "anchor_loss": float(aloss),
                         "approx_kl": float(((th.exp(lr_) - 1) - lr_).mean()),
+                        "rolled_back": 0.0,
                     }
+            if not all(bool(th.isfinite(p).all()) for p in policy.parameters()):
+                # a diverged update is undone, never kept: the policy stays what it was
+                policy.load_state_dict(before)
+                stats["rolled_back"] = 1.0
         self._np_actor = None
         return stats
 

@@ -346,7 +346,9 @@ class SafetySupervisor:
         while updates < cfg.max_itr:
             self._update_at(xa)
             updates += 1
-            u_k = self.agent.act(xa)
+            u_k = np.asarray(self.agent.act(xa), dtype=np.float64)
+            if not np.all(np.isfinite(u_k)):
+                continue  # a broken proposal is unsafe by definition
             v = self.check.check(xa, u_k)
             if v.safe[0]:
                 st.updates += updates

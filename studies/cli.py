@@ -5,6 +5,7 @@
     plantsim study offline-training [--preset quick|default|paper] [...]
     plantsim study sampling-efficiency [--preset quick|default|paper] [...]
     plantsim study online-stability [--preset quick|default|paper] [--agent PATH] [...]
+    plantsim study robust-stability [--preset quick|default|paper] [--agent PATH] [...]
     plantsim --help
 
 Each study module registers its own sub-command; unknown arguments are an error naming them.
@@ -56,7 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--steps", type=_positive_int, help="sampling periods per run (default 50)")
     demo.set_defaults(func=_demo)
 
-    from studies import offline_training, online_stability, sampling_efficiency, sets_study
+    from studies import (
+        offline_training,
+        online_stability,
+        robust_stability,
+        sampling_efficiency,
+        sets_study,
+    )
 
     sets_study.add_cli(sub)
     study = sub.add_parser("study", help="the paper's studies (tables, figures, results.json)")
@@ -64,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     offline_training.add_cli(studies)
     sampling_efficiency.add_cli(studies)
     online_stability.add_cli(studies)
+    robust_stability.add_cli(studies)
     return parser
 
 

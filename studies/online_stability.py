@@ -29,6 +29,7 @@ import hashlib
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +54,7 @@ from studies.offline_training import (
 )
 from studies.runner import Trajectory, run_closed_loop
 
-__all__ = ["OnlineStabilityConfig", "PAPER", "add_cli", "main"]
+__all__ = ["OnlineStabilityConfig", "PAPER", "add_cli", "main", "run_online"]
 
 STUDY = "online-stability"
 PAPER = {
@@ -208,18 +209,44 @@ def _digest(a: NDArray[np.float64]) -> str:
     return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
 
 
-def _run_online(
-    cfg: OnlineStabilityConfig, cis: Any, agent: CISPPO, x0: NDArray[np.float64]
+def run_online(
+    state: Path,
+    key: dict[str, Any],
+    agent_folder: Path,
+    make_supervisor: Callable[[CISPPO], SafetySupervisor],
+    x0: NDArray[np.float64],
+    region: Any,
+    *,
+    episode_steps: int,
+    chunk: int,
+    disturbance: Callable[[int], tuple[Any, np.random.Generator | None]] | None = None,
+    desc: str = STUDY,
 ) -> tuple[CISPPO, list[dict[str, Any]], dict[str, Any]]:
-    """The online episodes in resumable chunks; returns the final agent, rows and stats."""
+    """Online episodes (one per row of ``x0``) in resumable chunks, one agent learning throughout.
+
+    Args:
+        state: folder of the saved chunks (agent, supervisor generator and anchors, rows).
+        key: JSON-ready identity of the run; saved chunks of another key are not reused.
+        agent_folder: the saved agent to start from.
+        make_supervisor: builds the supervisor around an agent.
+        x0: initial states ``(episodes, n_x)``.
+        region: the set whose exits are counted (independently of the supervisor).
+        episode_steps: steps per episode.
+        chunk: episodes between two saved states.
+        disturbance: ``e -> (disturbance, rng)`` for episode ``e`` (``None``: nominal).
+        desc: progress-bar label.
+
+    Returns:
+        The final agent, one row per episode and the supervisor's counters.
+    """
     from tqdm import tqdm
 
     from plantsim.fmu_plant import cstr_plant
 
-    state = cfg.folder / "state"
     state.mkdir(parents=True, exist_ok=True)
-    n_chunks = -(-cfg.episodes // cfg.chunk)
-    key = {"config": to_dict(cfg), "x0": _digest(x0), "agent": agent.parameters_digest()}
+    episodes = len(x0)
+    n_chunks = -(-episodes // chunk)
+    key = {**key, "x0": _digest(x0), "episode_steps": episode_steps, "chunk": chunk}
     key_hash = hashlib.sha256(repr(sorted(key.items())).encode()).hexdigest()
     rows: list[dict[str, Any]] = []
     stats = SupervisorStats()
@@ -239,22 +266,26 @@ def _run_online(
         stats = SupervisorStats(**doc["stats"])
         sup_state = (agent_dir, doc["supervisor_state"])
         done = c + 1
-    if done and sup_state is not None:
+    if sup_state is not None:
         agent = CISPPO.load(sup_state[0], CSTR_SPEC)
-        print(f"resuming {STUDY} after {done * cfg.chunk} episodes", file=sys.stderr)
-    sup = _supervisor(cfg, cis, agent, cfg.supervisor)
+        print(f"resuming {desc} after {done * chunk} episodes", file=sys.stderr)
+    else:
+        agent = CISPPO.load(agent_folder, CSTR_SPEC)
+    sup = make_supervisor(agent)
     if sup_state is not None:
         sup.set_rng_state(sup_state[1])
     sup.stats = stats
     plant = cstr_plant()
-    bar = tqdm(total=cfg.episodes, initial=len(rows), desc=STUDY, unit="ep", mininterval=1.0)
+    bar = tqdm(total=episodes, initial=len(rows), desc=desc, unit="ep", mininterval=1.0)
     for c in range(done, n_chunks):
-        lo, hi = c * cfg.chunk, min((c + 1) * cfg.chunk, cfg.episodes)
         chunk_rows = []
-        for e in range(lo, hi):
+        for e in range(c * chunk, min((c + 1) * chunk, episodes)):
             sup.reset()
-            traj = run_closed_loop(plant, agent, x0[e], cfg.episode_steps, supervisor=sup)
-            chunk_rows.append(_episode_row(e, traj, cis.polytope))
+            dist, rng = disturbance(e) if disturbance is not None else (None, None)
+            traj = run_closed_loop(
+                plant, agent, x0[e], episode_steps, supervisor=sup, disturbance=dist, rng=rng
+            )
+            chunk_rows.append(_episode_row(e, traj, region))
             bar.update(1)
         agent.save(state / f"agent-{c:04d}")
         write_json_atomic(
@@ -310,8 +341,16 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     f_off = failure_rate(offline.act_batch, test_plant, R, x_test, cfg.episode_steps)
     x0 = np.asarray(R.sample(np.random.default_rng(cfg.seed), cfg.episodes), dtype=np.float64)
     t0 = time.perf_counter()
-    learner = CISPPO.load(cfg.agent_folder, CSTR_SPEC)
-    retrained, rows, stats = _run_online(cfg, cis, learner, x0)
+    retrained, rows, stats = run_online(
+        folder / "state",
+        {"config": to_dict(cfg), "agent": offline.parameters_digest()},
+        cfg.agent_folder,
+        lambda agent: _supervisor(cfg, cis, agent, cfg.supervisor),
+        x0,
+        R,
+        episode_steps=cfg.episode_steps,
+        chunk=cfg.chunk,
+    )
     t_online = time.perf_counter() - t0
     retrained.save(folder / "retrained-agent")
     f_re = failure_rate(retrained.act_batch, test_plant, R, x_test, cfg.episode_steps)

@@ -158,7 +158,9 @@ def run_closed_loop(
         steps: number of sampling periods (≥ 1).
         supervisor: optional; ``certify(x, u)`` decides the applied input.
         disturbance: ``None`` (w = 0), an array ``(steps, n_w)``, or a callable
-            ``(k, x, rng) -> w`` such as :class:`~plantsim.disturbance.UniformDisturbance`.
+            ``(k, x, rng) -> w`` such as :class:`~plantsim.disturbance.UniformDisturbance`;
+            one with ``needs_input = True`` is called ``(k, x, rng, u_applied)``
+            (:class:`~plantsim.disturbance.AdversarialDisturbance`).
         rng: generator for random disturbances (default: ``numpy.random.default_rng(0)``).
 
     Returns:
@@ -197,6 +199,8 @@ def run_closed_loop(
             reasons.append("")
         if w_table is not None:
             w[k] = w_table[k]
+        elif getattr(disturbance, "needs_input", False):  # e.g. AdversarialDisturbance
+            w[k] = disturbance(k, x[k], rng, u_app[k])  # type: ignore[operator,misc]
         elif disturbance is not None:
             w[k] = disturbance(k, x[k], rng)  # type: ignore[operator]
         x[k + 1] = plant.step(u_app[k], w[k] if disturbance is not None else None)

@@ -1,0 +1,425 @@
+"""Robust online stability and timing (paper Sec. 6.2-6.3): the worst-case check under disturbance.
+
+An agent trained offline on the **RCIS** ``R_r`` (by default run 1 of
+``<out>/robust/offline-training/<preset>``, made by ``plantsim study offline-training --set-file
+results/sets/rcis.json --out results/robust``) runs online under the Safety Supervisor on the
+CSTR FMU while a disturbance acts on ``(c_Af, T_f)``. One *arm* per pair (check, disturbance):
+
+* checks: ``sound`` (beyond the paper: the linearization remainder bounded soundly),
+  ``closed-form`` (the paper's linearized worst case, in closed form), ``milp`` (the paper's
+  MILP in Pyomo + HiGHS, same number), ``nominal`` (the paper's necessity experiment:
+  ``x̂'(w = 0) ∈ R_r``); the two slow ones (``milp``, ``sound``: milliseconds per check) run
+  ``milp_episodes`` episodes, the others ``episodes``;
+* disturbances: ``uniform`` (``w_k`` uniform in ``W`` each step, paper Sec. 6.2; the same
+  seeded sequence in every arm) and ``adversarial`` (each step the ``w`` the closed-form check
+  calls worst for the applied input).
+
+Each arm starts from the same offline agent and the same initial states in ``R_r``, learns
+online, and counts the episodes that leave ``R_r`` from the plant's trajectories. The timing
+part measures each check on states and actions of the online run — one check, and one online
+update's 10 checks — beside the paper's 0.20 s per MILP and ≈2 s per update (Gurobi, i7-10700)
+within a 6 s sampling time. Outputs in ``<out>/robust-stability/<preset>/``: ``results.json``,
+``arms.csv``, ``timing.csv``, ``exits.png``, ``config.json``, ``arms/<arm>/`` (resumable state
+and episode rows).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.ppo import CISPPO
+from controllers.safety import FMUModel, NominalCheck, SafetyCheck
+from controllers.supervisor import SafetySupervisor, SupervisorConfig
+from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.cstr import CSTR_SPEC
+from plantsim.disturbance import AdversarialDisturbance, UniformDisturbance
+from plantsim.envs import EnvConfig
+from plantsim.io import CorruptFileError, write_csv_atomic, write_json_atomic
+from studies.evaluation import EvalConfig, failure_rate
+from studies.offline_training import PRESETS, check_study_basics, load_preset, prepare_test_states
+from studies.online_stability import run_online
+
+__all__ = ["PAPER", "RobustStabilityConfig", "add_cli", "main"]
+
+STUDY = "robust-stability"
+CHECKS = ("sound", "closed-form", "milp", "nominal")
+DISTURBANCES = ("uniform", "adversarial")
+SLOW_CHECKS = ("milp", "sound")
+"""Checks of milliseconds per call: their arms run ``milp_episodes`` episodes (measured: MILP
+~3 ms, sound ~8 ms per check against ~60 µs for the closed form; 2×10⁶ steps would take hours)."""
+PAPER = {
+    "offline_failure_percent_rcis_agent": 6.41,
+    "episodes": 10_000,
+    "left_R_r_milp_percent": 0.0,
+    "left_R_r_nominal_percent": 0.28,
+    "seconds_per_milp": 0.20,
+    "seconds_per_update": 2.0,
+    "sampling_time_seconds": 6.0,
+}
+"""Paper Sec. 6.1-6.3 (Pyomo + Gurobi on an i7-10700)."""
+
+
+@dataclass(frozen=True)
+class RobustStabilityConfig:
+    """The robust-stability study; presets in ``studies/presets/robust_stability/``."""
+
+    preset: str = "default"
+    """Name of the result folder ``<out>/robust-stability/<preset>``."""
+    episodes: int = 1_000
+    """Online episodes per arm (paper: 10,000)."""
+    milp_episodes: int = 20
+    """Online episodes of the arms of the slow checks, ``milp`` and ``sound`` (milliseconds per
+    check); the others run ``episodes``."""
+    episode_steps: int = 200
+    """Steps per episode (paper: 200)."""
+    seed: int = 1
+    """Seed of the initial states (uniform in R_r), the same in every arm."""
+    disturbance_seed: int = 7
+    """Seed of the uniform disturbance sequences (episode ``e`` uses ``[seed, e]``)."""
+    checks: tuple[str, ...] = ("sound", "closed-form", "milp", "nominal")
+    """Checks to run (each with every disturbance; ``milp`` with ``uniform`` only)."""
+    disturbances: tuple[str, ...] = ("uniform", "adversarial")
+    """Disturbances to run."""
+    agent: str = ""
+    """A saved RCIS-trained agent; empty: run 1 of ``<out>/robust/offline-training/<preset>``."""
+    set_file: str = "results/sets/rcis.json"
+    """The RCIS set file (with its backup table)."""
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    """Algorithm 2 and its online update."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Reward and reset rules of the online updates (the offline env's, on R_r)."""
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+    """The nominal failure-rate test of the offline agent on test states in R_r."""
+    timing_samples: int = 200
+    """(x, u) pairs of the online run on which each check is timed."""
+    chunk: int = 250
+    """Episodes between two saved states of an arm."""
+    out: str = "results"
+    """Results root."""
+
+    def __post_init__(self) -> None:
+        check_study_basics(self.preset, 1, self.seed, 0)
+        for name in ("episodes", "milp_episodes", "episode_steps", "timing_samples", "chunk"):
+            if getattr(self, name) < 1:
+                raise ConfigError(
+                    f"RobustStabilityConfig.{name} must be >= 1, got {getattr(self, name)}"
+                )
+        for name, given, valid in (
+            ("checks", self.checks, CHECKS),
+            ("disturbances", self.disturbances, DISTURBANCES),
+        ):
+            bad = [g for g in given if g not in valid]
+            if bad or not given:
+                raise ConfigError(
+                    f"RobustStabilityConfig.{name} = {list(given)} is not valid; choose from: "
+                    f"{', '.join(valid)}"
+                )
+        if not (self.episode_steps == self.env.episode_steps == self.evaluation.episode_steps):
+            raise ConfigError(
+                f"episode_steps must agree: study {self.episode_steps}, env "
+                f"{self.env.episode_steps}, evaluation {self.evaluation.episode_steps}"
+            )
+
+    @property
+    def folder(self) -> Path:
+        """Where this study's results go."""
+        return Path(self.out) / STUDY / self.preset
+
+    @property
+    def agent_folder(self) -> Path:
+        """The RCIS-trained offline agent."""
+        if self.agent:
+            return Path(self.agent)
+        return (
+            Path(self.out) / "robust" / "offline-training" / self.preset / "runs" / "run-01-agent"
+        )
+
+
+def make_check(kind: str, region: Any, *, rebuild: bool = False) -> SafetyCheck:
+    """A safety check by name, each with its own model instance (never the loop's plant)."""
+    from controllers import robust
+    from plantsim.fmu_plant import cstr_plant
+
+    if kind == "nominal":
+        return NominalCheck(FMUModel(cstr_plant()), region)
+    if kind == "closed-form":
+        return robust.ClosedFormCheck(robust.FMULinearizer(cstr_plant()), region)
+    if kind == "milp":
+        return robust.MILPCheck(robust.FMULinearizer(cstr_plant()), region, rebuild=rebuild)
+    if kind == "sound":
+        return robust.SoundCheck(region)
+    raise ConfigError(f"unknown check {kind!r}; choose one of: {', '.join(CHECKS)}")
+
+
+def _load_rcis(path: str) -> Any:
+    from plantsim.invariance import load_set
+
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(
+            f"set file {p.resolve()} does not exist; compute it with "
+            "`plantsim sets compute --robust`"
+        )
+    try:
+        return load_set(p, CSTR_SPEC, robust=True)
+    except (CorruptFileError, ValueError) as e:
+        raise ConfigError(f"set file {p} cannot be used as the RCIS: {e}") from e
+
+
+def _arms(cfg: RobustStabilityConfig) -> list[tuple[str, str]]:
+    arms = []
+    for c in cfg.checks:
+        for d in cfg.disturbances:
+            if c == "milp" and d != "uniform":
+                continue  # the adversary is the closed form's worst w: the MILP's is the same
+            arms.append((c, d))
+    return arms
+
+
+def main(config: RobustStabilityConfig | None = None) -> Path:
+    """Run (or resume) every arm and the timing part; returns the results folder."""
+    from plantsim.fmu_plant import cstr_batch
+    from plantsim.model import cstr_model
+
+    cfg = config or RobustStabilityConfig()
+    t_start = time.perf_counter()
+    rcis = _load_rcis(cfg.set_file)
+    if not (cfg.agent_folder / "agent.json").exists():
+        raise ConfigError(
+            f"no saved agent in {cfg.agent_folder.resolve()}; train one with `plantsim study "
+            f"offline-training --preset {cfg.preset} --runs 1 --set-file {cfg.set_file} "
+            "--out results/robust` or give --agent PATH"
+        )
+    offline = CISPPO.load(cfg.agent_folder, CSTR_SPEC)
+    folder = cfg.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(folder / "config.json", to_dict(cfg))
+    Rr = rcis.polytope
+    test_path, test_digest = prepare_test_states(folder, Rr, cfg.evaluation)
+    x_test = np.loadtxt(test_path, delimiter=",", skiprows=1, ndmin=2)
+    f_off = failure_rate(
+        offline.act_batch, cstr_batch(min(cfg.evaluation.batch, len(x_test))), Rr, x_test,
+        cfg.episode_steps,
+    )  # fmt: skip
+    x0_all = np.asarray(Rr.sample(np.random.default_rng(cfg.seed), cfg.episodes), np.float64)
+    W = CSTR_SPEC.W
+    adversary = AdversarialDisturbance(make_check("closed-form", Rr), W)
+
+    def disturbance(kind: str):  # episode e -> (disturbance, rng): the same draws in every arm
+        def of(e: int) -> tuple[Any, np.random.Generator]:
+            rng = np.random.default_rng([cfg.disturbance_seed, e])
+            return (UniformDisturbance(W) if kind == "uniform" else adversary), rng
+
+        return of
+
+    from controllers.lqr import LQRController
+
+    lqr = LQRController(cstr_model())
+    arms: dict[str, Any] = {}
+    checks: dict[str, SafetyCheck] = {}
+    for c, d in _arms(cfg):
+        name = f"{c}-{d}"
+        check = checks.setdefault(c, make_check(c, Rr))
+        n = cfg.milp_episodes if c in SLOW_CHECKS else cfg.episodes
+        t0 = time.perf_counter()
+
+        def make(agent: CISPPO, check: SafetyCheck = check) -> SafetySupervisor:
+            return SafetySupervisor(
+                check, agent, rcis, cfg.supervisor, backup_controller=lqr, env_config=cfg.env
+            )
+
+        _, rows, stats = run_online(
+            folder / "arms" / name,
+            {"config": to_dict(cfg), "arm": name, "agent": offline.parameters_digest()},
+            cfg.agent_folder,
+            make,
+            x0_all[:n],
+            Rr,
+            episode_steps=cfg.episode_steps,
+            chunk=min(cfg.chunk, n),
+            disturbance=disturbance(d),
+            desc=name,
+        )
+        left = sum(int(r["left_R"]) for r in rows)
+        arms[name] = {
+            "check": c,
+            "disturbance": d,
+            "episodes": n,
+            "episodes_left_R_r": left,
+            "left_percent": 100.0 * left / n,
+            "steps_outside_R_r": int(sum(r["steps_outside_R"] for r in rows)),
+            **stats,
+            "wall_seconds": time.perf_counter() - t0,
+        }
+    timing = _timing(cfg, Rr, offline)
+    _write(folder, cfg, arms, timing, f_off, test_digest, rcis, t_start)
+    return folder
+
+
+def _timing(cfg: RobustStabilityConfig, Rr: Any, agent: CISPPO) -> dict[str, Any]:
+    """Median cost of one check and of one update's ``n_tuples`` checks, per check kind."""
+    rng = np.random.default_rng(cfg.seed + 1)
+    xs = Rr.sample(rng, cfg.timing_samples)
+    us = agent.act_batch(xs)
+    n_t = cfg.supervisor.n_tuples
+    out: dict[str, Any] = {}
+    kinds = [("nominal", False), ("closed-form", False), ("sound", False), ("milp", False),
+             ("milp", True)]  # fmt: skip
+    ref = None
+    for kind, rebuild in kinds:
+        check = make_check(kind, Rr, rebuild=rebuild)
+        name = f"{kind}{'-rebuilt' if rebuild else ''}"
+        reps = min(cfg.timing_samples, 30) if kind == "milp" else cfg.timing_samples
+        one, margins = [], []
+        for i in range(reps):
+            t0 = time.perf_counter()
+            v = check.check(xs[i], us[i])
+            one.append(time.perf_counter() - t0)
+            margins.append(float(v.margin[0]))
+        upd = []
+        for i in range(max(1, reps // 5)):
+            xb = np.tile(xs[i], (n_t, 1))
+            ub = agent.sample(xs[i], n_t, rng)
+            t0 = time.perf_counter()
+            check.check(xb, ub)
+            upd.append(time.perf_counter() - t0)
+        out[name] = {
+            "seconds_per_check": statistics.median(one),
+            "seconds_per_update_checks": statistics.median(upd),
+            "samples": reps,
+        }
+        if kind == "closed-form":
+            ref = np.array(margins)
+        elif kind == "milp" and ref is not None:
+            out[name]["max_abs_margin_diff_vs_closed_form"] = float(
+                np.max(np.abs(np.array(margins) - ref[:reps]))
+            )
+    return out
+
+
+def _write(
+    folder: Path,
+    cfg: RobustStabilityConfig,
+    arms: dict[str, Any],
+    timing: dict[str, Any],
+    f_off: Any,
+    test_digest: str,
+    rcis: Any,
+    t_start: float,
+) -> None:
+    cols = ["arm", "check", "disturbance", "episodes", "episodes_left_R_r", "left_percent",
+            "unsafe_proposals", "resolved_by_retraining", "backup_controller", "backup_table",
+            "updates", "mean_seconds_safe_step", "wall_seconds"]  # fmt: skip
+    write_csv_atomic(
+        folder / "arms.csv", cols, [[k] + [a[c] for c in cols[1:]] for k, a in arms.items()]
+    )
+    write_csv_atomic(
+        folder / "timing.csv",
+        ["check", "seconds_per_check", "seconds_per_update_checks", "samples"],
+        [
+            [k, v["seconds_per_check"], v["seconds_per_update_checks"], v["samples"]]
+            for k, v in timing.items()
+        ],  # fmt: skip
+    )
+    results = {
+        "study": STUDY,
+        "config": to_dict(cfg),
+        "set_file": cfg.set_file,
+        "set_sha256": hashlib.sha256(Path(cfg.set_file).read_bytes()).hexdigest(),
+        "agent": str(cfg.agent_folder),
+        "test_states_sha256": test_digest,
+        "offline_failure_percent": 100 * f_off.rate,
+        "n_test": f_off.n_episodes,
+        "arms": arms,
+        "timing": timing,
+        "paper": PAPER,
+        "wall_seconds_total": time.perf_counter() - t_start,
+    }
+    write_json_atomic(folder / "results.json", results)
+    _plot(folder, arms, cfg)
+    print(f"\nRobust online stability ({cfg.preset}; W = |w| <= {CSTR_SPEC.W.hi.tolist()})")
+    print(f"offline failure of the RCIS agent: {100 * f_off.rate:.2f}%  (paper 6.41%)")
+    print(f"{'arm':<24}{'episodes':>9}{'left R_r':>9}{'unsafe':>8}{'updates':>8}{'µs/safe':>9}")
+    for k, a in arms.items():
+        print(
+            f"{k:<24}{a['episodes']:>9}{a['episodes_left_R_r']:>9}{a['unsafe_proposals']:>8}"
+            f"{a['updates']:>8}{1e6 * a['mean_seconds_safe_step']:>9.1f}"
+        )
+    print("paper: MILP 0 of 10,000 left R_r; nominal check 0.28%")
+    for k, v in timing.items():
+        print(
+            f"timing {k:<14} {1e3 * v['seconds_per_check']:8.3f} ms/check "
+            f"{1e3 * v['seconds_per_update_checks']:8.2f} ms/update"
+        )
+    print("paper: 200 ms per MILP, ~2 s per update, 6 s sampling time")
+    print(f"results: {cfg.folder}", file=sys.stderr)
+
+
+def _plot(folder: Path, arms: dict[str, Any], cfg: RobustStabilityConfig) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from plantsim.io import save_figure_atomic
+
+    names = list(arms)
+    vals = [arms[k]["left_percent"] for k in names]
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    colors = ["C3" if arms[k]["check"] == "nominal" else "C0" for k in names]
+    ax.bar(range(len(names)), vals, color=colors)
+    for i, k in enumerate(names):
+        a = arms[k]
+        ax.annotate(f"{a['episodes_left_R_r']}/{a['episodes']}", (i, vals[i]), ha="center",
+                    xytext=(0, 3), textcoords="offset points", fontsize=8)  # fmt: skip
+    ax.set_xticks(range(len(names)), names, rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("episodes leaving $R_r$ (%)")
+    ax.set_title(
+        f"Online under disturbance: worst-case vs nominal check (paper Sec. 6.2; {cfg.preset})"
+    )
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    save_figure_atomic(fig, folder / "exits.png", dpi=150)
+    plt.close(fig)
+
+
+def config_from_args(args: argparse.Namespace) -> RobustStabilityConfig:
+    """The preset named on the command line, with the overrides given there."""
+    cfg = load_preset(RobustStabilityConfig, "robust_stability", args.preset)
+    changes: dict[str, Any] = {}
+    for name in ("agent", "set_file", "out", "episodes"):
+        v = getattr(args, name)
+        if v is not None:
+            changes[name] = v
+    if args.checks:
+        changes["checks"] = args.checks.split(",")
+    return from_dict(RobustStabilityConfig, {**to_dict(cfg), **changes}) if changes else cfg
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``robust-stability`` on a ``study`` sub-command's subparsers."""
+    p = subparsers.add_parser(
+        STUDY, help="worst-case checks under disturbance: exits from R_r, timing (Sec. 6.2-6.3)"
+    )
+    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
+    p.add_argument("--agent", help="saved RCIS-trained agent folder")
+    p.add_argument("--set-file", help="RCIS set file (default results/sets/rcis.json)")
+    p.add_argument("--out", help="results root (default results)")
+    p.add_argument("--episodes", type=int, help="override the preset's episodes per arm")
+    p.add_argument("--checks", help=f"comma-separated subset of {','.join(CHECKS)}")
+
+    def handler(args: argparse.Namespace) -> int:
+        main(config_from_args(args))
+        return 0
+
+    p.set_defaults(func=handler)
+    return p

@@ -1,0 +1,102 @@
+"""End-to-end test of the robust-stability study (tiny sizes, real FMU, a real certified RCIS)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers.ppo import CISPPO, PPOConfig
+from plantsim.config import ConfigError, from_dict
+from plantsim.cstr import CSTR_SPEC
+from plantsim.disturbance import AdversarialDisturbance
+from plantsim.envs import CISVecEnv
+from plantsim.fmu_plant import cstr_batch, cstr_plant
+from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, compute_invariant_set
+from plantsim.io import read_json
+from studies import robust_stability
+from studies.offline_training import load_preset
+from studies.robust_stability import RobustStabilityConfig, make_check
+from studies.runner import run_closed_loop
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    root = tmp_path_factory.mktemp("robust")
+    # the test-suite resolution of tests/plantsim/test_invariance.py (a few seconds)
+    cfg_sets = CISConfig(n_cells=(64, 64), n_inputs=(31,), substeps=4, outer=False)
+    fit = FitConfig(n_directions=16, regrow_steps=1)
+    model = CSTREnclosureModel()
+    cis = compute_invariant_set(model, cfg_sets, fit)
+    rcis = compute_invariant_set(model, cfg_sets, fit, robust=True, contained_in=cis.polytope)
+    set_file = rcis.save(root / "rcis.json")
+    cfg = PPOConfig(episodes=30, n_envs=10, seed=4)
+    agent = CISPPO(CISVecEnv(cstr_batch(10), rcis.polytope), CSTR_SPEC, cfg)
+    agent.train(30)
+    agent.save(root / "agent")
+    return {"rcis": rcis, "set_file": set_file, "agent": root / "agent"}
+
+
+def _cfg(setup: dict, out: Path, **kw) -> RobustStabilityConfig:
+    data = {
+        "preset": "custom-tiny",
+        "episodes": 4,
+        "milp_episodes": 1,
+        "episode_steps": 30,
+        "env": {"episode_steps": 30},
+        "evaluation": {"n_states": 40, "batch": 40, "seed": 1, "episode_steps": 30},
+        "chunk": 2,
+        "timing_samples": 10,
+        "supervisor": {"max_itr": 2, "anchor_size": 16},
+        "agent": str(setup["agent"]),
+        "set_file": str(setup["set_file"]),
+        "out": str(out),
+        **kw,
+    }
+    return from_dict(RobustStabilityConfig, data)
+
+
+def test_worst_case_arms_stay_in_the_rcis(setup: dict, tmp_path: Path) -> None:
+    folder = robust_stability.main(_cfg(setup, tmp_path))
+    res = read_json(folder / "results.json")
+    arms = res["arms"]
+    assert set(arms) == {
+        "sound-uniform", "sound-adversarial", "closed-form-uniform", "closed-form-adversarial",
+        "milp-uniform", "nominal-uniform", "nominal-adversarial",
+    }  # fmt: skip
+    for name in ("sound-uniform", "sound-adversarial"):
+        assert arms[name]["episodes_left_R_r"] == 0 and arms[name]["steps_outside_R_r"] == 0
+    assert {"milp", "milp-rebuilt", "closed-form", "sound", "nominal"} <= set(res["timing"])
+    assert res["timing"]["milp"]["max_abs_margin_diff_vs_closed_form"] < 1e-6
+    for name in ("arms.csv", "timing.csv", "exits.png", "config.json"):
+        assert (folder / name).exists()
+
+
+def test_adversarial_disturbance_uses_the_checks_worst_w(setup: dict) -> None:
+    Rr = setup["rcis"].polytope
+    check = make_check("closed-form", Rr)
+    adv = AdversarialDisturbance(check, CSTR_SPEC.W)
+    x0 = Rr.sample(np.random.default_rng(0), 1)[0]
+    u = np.array([300.0])
+    w = adv(0, x0, np.random.default_rng(0), u)
+    assert np.array_equal(w, check.check(x0, u).w_worst[0])
+    assert np.all(np.abs(w) <= CSTR_SPEC.W.hi + 1e-12)
+
+    class Const:
+        def act(self, x):
+            return u
+
+    traj = run_closed_loop(cstr_plant(), Const(), x0, 5, disturbance=adv)
+    assert np.array_equal(traj.w[0], w) and np.all(np.abs(traj.w) > 0)
+
+
+def test_bad_settings_and_missing_inputs(setup: dict, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="checks"):
+        _cfg(setup, tmp_path, checks=["gurobi"])
+    with pytest.raises(ConfigError, match="offline-training"):
+        robust_stability.main(_cfg(setup, tmp_path, agent=str(tmp_path / "none")))
+    with pytest.raises(ConfigError, match="--robust"):
+        robust_stability.main(_cfg(setup, tmp_path, set_file=str(tmp_path / "x.json")))
+    for preset in ("quick", "default", "paper"):
+        assert load_preset(RobustStabilityConfig, "robust_stability", preset).preset == preset
