@@ -1,0 +1,947 @@
+"""Many seeds of SB3's PPO trained at once in one process: one batched network, one update.
+
+:class:`BatchedPPO` trains ``S`` independent PPO agents — one per seed, each with its own
+weights, Adam state, reward normalizer, minibatch order, exploration noise and env instances —
+as one set of *stacked* tensors: the weights of layer ``l`` of all agents are one tensor
+``(2S, in, out)`` (policy and value nets) and every layer is one ``torch.baddbmm`` for all agents,
+in the rollout (one forward pass per step for all ``S · n_envs`` environments) and in the update
+(one forward, one backward and one Adam step per minibatch for all agents). Nothing couples the
+agents: the loss minimized is ``Σ_j L_j(θ_j)``, whose gradient w.r.t. ``θ_j`` is ``∇L_j``;
+gradients are clipped per agent; Adam is elementwise. So agent ``j`` trained with others equals
+agent ``j`` trained alone (tested, bit for bit).
+
+Speed (one core; ``benchmarks/bench_batched_ppo.py``): the update is bound by the ``64 × 64``
+products (about 0.5 MFLOP per sample for 10 epochs, i.e. ~6 µs at this CPU's ~85 GFLOP/s), so
+nothing else may cost much: the MLP's backward is written out (``∂/∂W_k = h_{k-1}ᵀ g_k``,
+``∂/∂h_{k-1} = g_k W_kᵀ``, ``tanh' = 1 - h²``) into preallocated buffers — no autograd graph and
+no fresh multi-MB tensors, whose page faults cost as much as the arithmetic here; the gradient of
+the PPO loss w.r.t. the network outputs is written out too (:func:`_ppo_grads`, tested against
+autograd of SB3's loss), and Adam runs on one flat tensor (:class:`_Adam`, torch's arithmetic).
+
+The algorithm is stable-baselines3's PPO (version 2.x, ``PPO.train`` and
+``OnPolicyAlgorithm.collect_rollouts``) with :class:`controllers.ppo.CISPPO`'s preset, step by
+step:
+
+* **policy** (SB3 ``ActorCriticPolicy``, ``MlpPolicy``): separate tanh MLPs for the policy and
+  the value function (hidden sizes ``PPOConfig.net_arch``), linear heads, a diagonal Gaussian
+  ``N(μ(o), diag σ²)`` with a state-independent ``log σ`` (initialized 0). Initial weights are
+  SB3's own: each agent's are those ``CISPPO`` builds for its seed (orthogonal, gains √2 on the
+  hidden layers, 0.01 on the action head, 1 on the value head; biases 0), and the agent's
+  torch and numpy random streams continue from where SB3's construction leaves them — so agent
+  ``j`` draws the same exploration noise and the same minibatch order as
+  ``CISPPO(seed=seeds[j])``;
+* **rollout**: ``a = μ + σ ε``, ``ε ~ N(0, I)``; the env gets ``clip(a, -1, 1)``, the buffer the
+  unclipped ``a`` and ``log π(a|o) = Σ_i [-(a_i - μ_i)² / (2σ_i²) - log σ_i - log √(2π)]``;
+* **reward scale**: the arithmetic of :class:`controllers.ppo.RewardNormalizer` (SB3
+  ``VecNormalize(norm_obs=False)``): ``R ← γR + r``, running variance of ``R`` (parallel update),
+  ``r̃ = clip(r / √(Var R + 1e-8), ±10)``, ``R ← 0`` at episode ends;
+* **truncation**: a time-limit end bootstraps, ``r̃ ← r̃ + γ V(o_terminal)`` (SB3 issue #633); a
+  termination does not;
+* **GAE** (Schulman et al. 2016, eq. 16; SB3 ``RolloutBuffer.compute_returns_and_advantage``):
+  ``δ_t = r̃_t + γ V(o_{t+1}) (1 - d_{t+1}) - V(o_t)``, ``Â_t = δ_t + γλ (1 - d_{t+1}) Â_{t+1}``,
+  return target ``R̂_t = Â_t + V(o_t)`` (see :func:`compute_gae`);
+* **update** (SB3 ``PPO.train``): ``n_epochs`` passes, each over a fresh
+  ``np.random.permutation`` of the ``n_steps · n_envs`` samples cut into minibatches of
+  ``batch_size``; per minibatch, advantages normalized ``(Â - mean) / (std + 1e-8)`` (unbiased
+  std; skipped for a minibatch of one), ratio ``ρ = exp(log π_θ - log π_old)``, loss (Schulman et
+  al. 2017, eqs. 7 and 9, as SB3 writes it)
+  ``L = -mean(min(ρÂ, clip(ρ, 1 - ε, 1 + ε) Â)) + c_ent · (-mean(H[π_θ])) + c_vf · mean((R̂ -
+  V_θ)²)``; the agent's gradient scaled by ``min(1, max_grad_norm / (‖g‖₂ + 1e-6))`` with ``‖g‖₂``
+  over all its parameters (``torch.nn.utils.clip_grad_norm_``); then one Adam step (torch
+  ``Adam``, betas (0.9, 0.999), eps 1e-5 as SB3 sets it, constant learning rate).
+
+Agreement with SB3 is to float32 rounding, not bit for bit: ``tanh`` is numpy's SIMD kernel
+(within 1 ulp of torch's, about five times faster here), the products are batched and the loss
+gradient is summed in another order. Tested: one update from the same weights, data and
+minibatch order gives SB3's weights to <= 1e-5 (measured: <= 1e-7), and training from the same
+seed tracks ``CISPPO`` (same episode scores, weights within 1e-6 after four updates).
+
+Every trained agent exports as an ordinary :class:`~controllers.ppo.CISPPO` (:meth:`agent`:
+SB3 policy with these weights and Adam state, reward statistics, episode count), so it saves as
+an SB3 PPO zip that loads with ``stable_baselines3.PPO.load`` and with ``CISPPO.load``, and
+everything downstream (evaluation, supervisor, online updates) is unchanged.
+
+Example (not run as a doctest; ``S`` is the CIS polytope):
+    trainer = BatchedPPO(CISVecEnv(cstr_batch(3 * 10), S), CSTR_SPEC, PPOConfig(), [0, 1, 2])
+    trainer.train(1000)                  # every agent: 1,000 episodes
+    trainer.agent(1).save("run-02")      # policy.zip + agent.json, as CISPPO.save
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import random
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import torch as th
+from numpy.typing import ArrayLike, NDArray
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
+
+from controllers.ppo import CISPPO, PPOConfig, RewardNormalizer
+from plantsim.config import ConfigError
+from plantsim.envs import scale_state, unscale_action
+from plantsim.spec import PlantSpec
+
+__all__ = ["BatchedPPO", "Rollout", "compute_gae"]
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch.distributions.Normal.log_prob
+
+
+# -- rollout data ---------------------------------------------------------------------------------
+@dataclass
+class Rollout:
+    """One rollout of ``S`` agents in SB3's ``RolloutBuffer`` layout, with an agent axis.
+
+    Shapes: ``T = n_steps`` (the episode length), ``S`` agents, ``n = n_envs`` instances each;
+    all float32 as in SB3. Index ``[t, j, i]`` is step ``t`` of instance ``i`` of agent ``j``.
+    """
+
+    observations: NDArray[np.float32]
+    """Observations ``o_t`` ``(T, S, n, n_x)``."""
+    actions: NDArray[np.float32]
+    """Sampled (unclipped) actions ``a_t`` ``(T, S, n, n_u)``."""
+    rewards: NDArray[np.float32]
+    """Scaled rewards ``r̃_t`` incl. the truncation bootstrap ``(T, S, n)``."""
+    episode_starts: NDArray[np.float32]
+    """1 where ``o_t`` is the first observation of an episode ``(T, S, n)``."""
+    values: NDArray[np.float32]
+    """``V_old(o_t)`` ``(T, S, n)``."""
+    log_probs: NDArray[np.float32]
+    """``log π_old(a_t | o_t)`` ``(T, S, n)``."""
+    advantages: NDArray[np.float32]
+    """GAE advantages ``Â_t`` ``(T, S, n)`` (filled by :func:`compute_gae`)."""
+    returns: NDArray[np.float32]
+    """Value targets ``R̂_t = Â_t + V_old(o_t)`` ``(T, S, n)``."""
+
+    @classmethod
+    def empty(cls, T: int, S: int, n: int, n_x: int, n_u: int) -> Rollout:
+        """A zeroed rollout of the given sizes."""
+
+        def z(*shape: int) -> NDArray[np.float32]:
+            return np.zeros(shape, dtype=np.float32)
+
+        return cls(z(T, S, n, n_x), z(T, S, n, n_u), *(z(T, S, n) for _ in range(6)))
+
+    @classmethod
+    def from_buffers(cls, buffers: Sequence[RolloutBuffer]) -> Rollout:
+        """Stack SB3 rollout buffers (one per agent, full, advantages computed, before ``get``).
+
+        Raises:
+            ValueError: a buffer is not full, already flattened by ``get``, or of other sizes.
+        """
+        if not buffers:
+            raise ValueError("from_buffers needs at least one RolloutBuffer")
+        for k, b in enumerate(buffers):
+            if not b.full or b.generator_ready:
+                raise ValueError(
+                    f"buffer {k} must be full and not yet flattened by get() "
+                    f"(full={b.full}, generator_ready={b.generator_ready})"
+                )
+        shapes = {(b.buffer_size, b.n_envs) for b in buffers}
+        if len(shapes) != 1:
+            raise ValueError(f"buffers differ in (n_steps, n_envs): {sorted(shapes)}")
+
+        def st(name: str) -> NDArray[np.float32]:
+            return np.stack([np.asarray(getattr(b, name), np.float32) for b in buffers], axis=1)
+
+        return cls(
+            st("observations"),
+            st("actions"),
+            st("rewards"),
+            st("episode_starts"),
+            st("values"),
+            st("log_probs"),
+            st("advantages"),
+            st("returns"),
+        )
+
+
+def compute_gae(
+    rewards: NDArray[np.float32],
+    values: NDArray[np.float32],
+    episode_starts: NDArray[np.float32],
+    last_values: NDArray[np.float32],
+    dones: NDArray[np.bool_],
+    gamma: float,
+    gae_lambda: float,
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """GAE(λ) advantages and TD(λ) returns, SB3's arithmetic in SB3's order, any batch shape.
+
+    ``δ_t = r_t + γ V_{t+1} (1 - d_{t+1}) - V_t``; ``Â_t = δ_t + γλ (1 - d_{t+1}) Â_{t+1}``;
+    ``R̂_t = Â_t + V_t`` (Schulman et al. 2016, eq. 16; SB3
+    ``RolloutBuffer.compute_returns_and_advantage``), where ``d_{t+1}`` is ``episode_starts[t+1]``
+    and, after the last step, ``dones``; ``V_T`` is ``last_values``.
+
+    Args:
+        rewards: ``(T, ...)`` float32 (scaled, incl. any truncation bootstrap).
+        values: ``V(o_t)`` ``(T, ...)`` float32.
+        episode_starts: ``(T, ...)`` float32, 1 at the first step of an episode.
+        last_values: ``V(o_T)`` of the observation after the last step ``(...)`` float32.
+        dones: whether the last step ended an episode ``(...)`` bool.
+        gamma: discount factor (per step).
+        gae_lambda: GAE λ.
+
+    Returns:
+        ``(advantages, returns)``, both ``(T, ...)`` float32.
+    """
+    T = rewards.shape[0]
+    advantages = np.zeros_like(rewards, dtype=np.float32)
+    last_gae_lam: Any = 0
+    for step in reversed(range(T)):
+        if step == T - 1:
+            next_non_terminal = 1.0 - dones.astype(np.float32)
+            next_values = last_values
+        else:
+            next_non_terminal = 1.0 - episode_starts[step + 1]
+            next_values = values[step + 1]
+        delta = rewards[step] + gamma * next_values * next_non_terminal - values[step]
+        last_gae_lam = delta + gamma * gae_lambda * next_non_terminal * last_gae_lam
+        advantages[step] = last_gae_lam
+    return advantages, advantages + values
+
+
+class _RewardScales:
+    """:class:`~controllers.ppo.RewardNormalizer` for ``S`` agents at once (same arithmetic).
+
+    Each agent keeps its own running mean/variance/count of the discounted return of its
+    ``n`` instances; row ``j`` of every array is agent ``j``'s ``RewardNormalizer``.
+    """
+
+    def __init__(self, S: int, n: int, gamma: float) -> None:
+        self.gamma = gamma
+        self.returns = np.zeros((S, n))
+        self.mean = np.zeros(S)
+        self.var = np.ones(S)
+        self.count = np.full(S, 1e-4)  # RunningMeanStd(epsilon=1e-4)
+
+    def __call__(self, rewards: NDArray[np.float32], dones: NDArray[np.bool_]) -> NDArray[Any]:
+        """Scaled float32 rewards ``(S, n)`` for raw env rewards ``(S, n)``; resets at ``dones``."""
+        self.returns = self.returns * self.gamma + rewards
+        arr, n = self.returns, self.returns.shape[1]
+        batch_mean = np.add.reduce(arr, axis=1) / n
+        x = arr - batch_mean[:, None]
+        batch_var = np.add.reduce(x * x, axis=1) / n
+        delta = batch_mean - self.mean
+        tot = self.count + n
+        self.mean = self.mean + delta * n / tot
+        m_2 = self.var * self.count + batch_var * n + np.square(delta) * self.count * n / tot
+        self.var = m_2 / tot
+        self.count = n + self.count
+        eps, clip = RewardNormalizer.epsilon, RewardNormalizer.clip_reward
+        scaled = np.clip(rewards / np.sqrt(self.var + eps)[:, None], -clip, clip)
+        self.returns[dones] = 0
+        return scaled.astype(np.float32)
+
+
+@contextmanager
+def _global_rng_kept() -> Iterator[None]:
+    """Restore torch's, numpy's and Python's global generators on exit (SB3 reseeds them)."""
+    state = th.get_rng_state(), np.random.get_state(), random.getstate()  # noqa: NPY002
+    try:
+        yield
+    finally:
+        th.set_rng_state(state[0])
+        np.random.set_state(state[1])  # noqa: NPY002
+        random.setstate(state[2])
+
+
+def _base_env(venv: VecEnv) -> VecEnv:
+    while isinstance(venv, VecEnvWrapper):
+        venv = venv.venv
+    return venv
+
+
+# -- the stacked networks -------------------------------------------------------------------------
+@dataclass
+class _Buffers:
+    """Activations and their gradients for one batch size ``B`` (reused from call to call)."""
+
+    x: th.Tensor
+    """The observations, once per net ``(2S, B, n_x)``."""
+    h: list[th.Tensor]
+    """Hidden activations ``tanh(b_k + h_{k-1} W_k)`` ``(2S, B, H_k)``."""
+    g: list[th.Tensor]
+    """Gradients w.r.t. the hidden pre-activations ``(2S, B, H_k)``."""
+    out: th.Tensor
+    """Head outputs ``(2S, n_u, B)``: rows ``:S`` action means, ``S:`` values (in row 0)."""
+    g_out: th.Tensor
+    """Gradient w.r.t. ``out`` (rows ``1:`` of the value heads stay 0)."""
+
+
+class _Stack:
+    """The policy and value MLPs of ``S`` agents as stacked tensors, with a written-out backward.
+
+    Layer ``k`` of all ``2S`` nets is one ``(2S, in, out)`` tensor ``W[k]`` (rows ``0…S-1`` the
+    agents' policy nets, ``S…2S-1`` their value nets) and one bias ``(2S, 1, out)``, so each layer
+    is one ``baddbmm`` over ``2S >= 2`` matrices (torch rounds a product of a single matrix
+    differently, so ``S = 1`` would not equal a row of ``S > 1``). The heads are stacked alike:
+    row ``j`` of ``Wh`` the action head of agent ``j``, row ``S + j`` its value head (output in
+    row 0; for ``n_u > 1`` the other rows are zero and, their gradient being zero, stay zero),
+    stored ``(2S, n_u, H)`` (SB3's ``(out, in)``): with a single output a head is a
+    matrix-vector product, which this orientation makes several times faster. ``log_std`` is
+    ``(S, 1, n_u)``.
+
+    All parameters are views of one flat tensor :attr:`flat` (and their gradients views of
+    :attr:`flat_grad`), so Adam makes one elementwise pass per step instead of one per tensor —
+    the same arithmetic per element.
+    """
+
+    def __init__(self, S: int, n_x: int, hidden: Sequence[int], n_u: int) -> None:
+        self.S, self.n_x, self.n_u = S, n_x, n_u
+        sizes = [n_x, *hidden]
+        L = len(hidden)
+        shapes = [(2 * S, sizes[k], sizes[k + 1]) for k in range(L)]
+        shapes += [(2 * S, 1, sizes[k + 1]) for k in range(L)]
+        shapes += [(2 * S, n_u, sizes[-1]), (2 * S, n_u, 1), (S, 1, n_u)]
+        self._spans, offset = [], 0
+        for shape in shapes:
+            self._spans.append((offset, shape))
+            offset += math.prod(shape)
+        self.flat = th.zeros(offset)
+        """Every parameter of every agent, flat."""
+        self.flat_grad = th.zeros(offset)
+        """Their gradients, laid out as :attr:`flat`."""
+        views, grads = self.split(self.flat), self.split(self.flat_grad)
+        self.W, self.b = views[:L], views[L : 2 * L]
+        self.Wh, self.bh, self.log_std = views[2 * L :]
+        self.gW, self.gb = grads[:L], grads[L : 2 * L]
+        self.gWh, self.gbh, self.glog_std = grads[2 * L :]
+        self._buffers: dict[int, _Buffers] = {}
+        self._last: _Buffers | None = None
+
+    def split(self, flat: th.Tensor) -> list[th.Tensor]:
+        """Views of a flat tensor laid out as :attr:`flat` (parameters, gradients, Adam state):
+        ``[W_0…, b_0…, Wh, bh, log_std]``, each ``(k·S, …)`` with the agent inside axis 0."""
+        return [flat[o : o + math.prod(shape)].view(shape) for o, shape in self._spans]
+
+    def params(self) -> list[th.Tensor]:
+        """The parameter views, in :meth:`split` order."""
+        return self.split(self.flat)
+
+    def grads(self) -> list[th.Tensor]:
+        """The gradient views, in :meth:`split` order."""
+        return self.split(self.flat_grad)
+
+    def _new_buffers(self, B: int) -> _Buffers:
+        S2 = 2 * self.S
+        h = [th.empty(S2, B, W.shape[2]) for W in self.W]
+        return _Buffers(
+            th.empty(S2, B, self.n_x),
+            h,
+            [th.empty_like(x) for x in h],
+            th.empty(S2, self.n_u, B),
+            th.zeros(S2, self.n_u, B),
+        )
+
+    def forward(self, obs: th.Tensor, cache: bool = True) -> tuple[th.Tensor, th.Tensor]:
+        """Action means ``(S, B, n_u)`` and values ``(S, B)`` for observations ``(S, B, n_x)``.
+
+        ``h_k = tanh(b_k + h_{k-1} W_k)`` for both nets of every agent, then the linear heads
+        (SB3 ``MlpExtractor``, ``action_net``, ``value_net``). ``tanh`` is numpy's, in place.
+        The results are views of buffers that the next call with the same ``B`` overwrites;
+        ``cache=False`` uses fresh buffers (for one-off batch sizes).
+        """
+        S, B = self.S, obs.shape[1]
+        buf = self._buffers.get(B) if cache else None
+        if buf is None:
+            buf = self._new_buffers(B)
+            if cache:
+                self._buffers[B] = buf
+        buf.x[:S] = obs
+        buf.x[S:] = obs
+        h = buf.x
+        for W, b, out in zip(self.W, self.b, buf.h, strict=True):
+            th.baddbmm(b, h, W, out=out)
+            np.tanh(out.numpy(), out=out.numpy())
+            h = out
+        th.baddbmm(self.bh, self.Wh, h.transpose(1, 2), out=buf.out)
+        self._last = buf
+        return buf.out[:S].transpose(1, 2), buf.out[S:, 0]
+
+    def backward(self, g_mean: th.Tensor, g_values: th.Tensor, g_log_std: th.Tensor) -> None:
+        """Write every parameter's ``.grad`` from the loss gradients at the last ``forward``.
+
+        Args:
+            g_mean: ``∂L/∂μ`` ``(S, B, n_u)``.
+            g_values: ``∂L/∂V`` ``(S, B)``.
+            g_log_std: ``∂L/∂ log σ`` ``(S, 1, n_u)``.
+        """
+        buf, S = self._last, self.S
+        assert buf is not None, "backward needs a forward first"
+        gT = buf.g_out  # (2S, n_u, B)
+        gT[:S] = g_mean.transpose(1, 2)
+        gT[S:, 0] = g_values  # the value head's other rows stay 0
+        ins = [buf.x, *buf.h]
+        th.bmm(gT, ins[-1], out=self.gWh)
+        th.sum(gT, dim=2, keepdim=True, out=self.gbh)
+        g = gT.transpose(1, 2)  # ∂L/∂out (2S, B, n_u)
+        W_next = self.Wh.transpose(1, 2)  # (2S, H, n_u) as the (in, out) layers
+        for k in reversed(range(len(self.W))):
+            g_k = buf.g[k]
+            if k == len(self.W) - 1 and self.n_u == 1:  # an outer product: elementwise
+                th.mul(g, self.Wh, out=g_k)
+            else:
+                th.bmm(g, W_next.transpose(1, 2), out=g_k)  # ∂L/∂h_k
+            th.ops.aten.tanh_backward.grad_input(g_k, buf.h[k], grad_input=g_k)  # · (1 - h_k²)
+            th.bmm(ins[k].transpose(1, 2), g_k, out=self.gW[k])
+            th.sum(g_k, dim=1, keepdim=True, out=self.gb[k])
+            g, W_next = g_k, self.W[k]
+        self.glog_std.copy_(g_log_std)
+
+
+def _ppo_grads(
+    mean: th.Tensor,
+    values: th.Tensor,
+    log_std: th.Tensor,
+    actions: th.Tensor,
+    old_log_prob: th.Tensor,
+    advantages: th.Tensor,
+    returns: th.Tensor,
+    cfg: PPOConfig,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """Gradients of SB3's PPO loss of one minibatch w.r.t. ``μ``, ``V`` and ``log σ``, per agent.
+
+    The loss is SB3's ``PPO.train`` (PPO paper eqs. 7 and 9, SB3's signs), with torch's
+    ``Normal`` in the same order of operations for the forward quantities that decide branches
+    (log likelihood, ratio, clipping):
+    ``L = -mean(min(ρÂ, clip(ρ, 1 - ε, 1 + ε)Â)) - c_ent mean(H) + c_vf mean((R̂ - V)²)``,
+    ``ρ = exp(log π - log π_old)``, ``Â`` normalized per minibatch (unless ``B = 1``). Its
+    gradient, as torch's autograd forms it (``min`` gives the smaller branch the gradient and
+    splits it in half on a tie, ``w₁``/``w₂`` ∈ {0, ½, 1}; ``clamp`` passes it on
+    ``[1 - ε, 1 + ε]``): ``∂L/∂ρ = -Â (w₁ + w₂ 1[ρ ∈ [1-ε, 1+ε]]) / B``, ``∂L/∂log π = ρ ∂L/∂ρ``,
+    ``∂L/∂μ = ∂L/∂log π (a - μ)/σ²``, ``∂L/∂log σ = Σ_B ∂L/∂log π ((a - μ)²/σ² - 1) - c_ent``,
+    ``∂L/∂V = -2 c_vf (R̂ - V)/B``. (Tested against autograd of SB3's loss.)
+
+    Args:
+        mean: action means ``(S, B, n_u)``.
+        values: ``V(o)`` ``(S, B)``.
+        log_std: ``(S, 1, n_u)``.
+        actions: ``(S, B, n_u)``.
+        old_log_prob: ``log π_old(a|o)`` ``(S, B)``.
+        advantages: ``Â`` ``(S, B)`` (before normalization).
+        returns: ``R̂`` ``(S, B)``.
+        cfg: clip range and loss weights.
+
+    Returns:
+        ``(∂L/∂μ, ∂L/∂V, ∂L/∂log σ)`` of the shapes of ``mean``, ``values``, ``log_std``.
+    """
+    B, clip = mean.shape[1], cfg.clip_range
+    std = log_std.exp()  # SB3: ones_like(mean) * log_std.exp() (the same numbers)
+    var = std**2
+    d = actions - mean
+    log_prob = (-(d**2) / (2 * var) - std.log() - _LOG_SQRT_2PI).sum(-1)
+    adv = advantages
+    if B > 1:  # SB3: normalization makes no sense for a minibatch of one
+        adv = (adv - adv.mean(1, keepdim=True)) / (adv.std(1, keepdim=True) + 1e-8)
+    ratio = th.exp(log_prob - old_log_prob)
+    # Which branch of min(ρÂ, clip(ρ)Â) passes the gradient (w₁ + w₂ 1[inside] above): inside
+    # [1-ε, 1+ε] clamp returns ρ itself, the two terms tie and the halves add up to 1; outside,
+    # only the unclipped term can pass it, when it is the smaller one.
+    inside = (ratio >= 1 - clip) & (ratio <= 1 + clip)
+    active = inside | (adv * ratio < adv * th.clamp(ratio, 1 - clip, 1 + clip))
+    g_log_prob = ((-1.0 / B) * adv * active * ratio)[..., None]
+    z = d / var
+    g_mean = g_log_prob * z
+    g_log_std = (g_log_prob * (d * z - 1)).sum(1, keepdim=True) - cfg.ent_coef
+    g_values = (-2.0 * cfg.vf_coef / B) * (returns - values)
+    return g_mean, g_values, g_log_std
+
+
+class _Adam:
+    """torch's ``Adam`` step on one tensor — the single-tensor CPU path SB3's optimizer takes.
+
+    ``m ← β₁m + (1-β₁)g`` (``lerp``), ``v ← β₂v + (1-β₂)g²``,
+    ``θ ← θ - (lr / (1-β₁ᵗ)) m / (√v / √(1-β₂ᵗ) + eps)`` — torch's operations in torch's order
+    (``torch.optim.adam._single_tensor_adam``, tested bit for bit), without the optimizer's
+    per-call bookkeeping. Elementwise, so one flat tensor of ``S`` agents is ``S`` optimizers.
+    """
+
+    def __init__(self, param: th.Tensor, grad: th.Tensor, lr: float, eps: float = 1e-5) -> None:
+        self.param, self.grad, self.lr, self.eps = param, grad, lr, eps
+        self.beta1, self.beta2 = 0.9, 0.999  # torch's (and SB3's) defaults
+        self.steps = 0
+        self.exp_avg = th.zeros_like(param)
+        self.exp_avg_sq = th.zeros_like(param)
+        self._denom = th.empty_like(param)
+
+    def step(self) -> None:
+        """One step from the current ``grad``."""
+        b1, b2, g = self.beta1, self.beta2, self.grad
+        self.steps += 1
+        self.exp_avg.lerp_(g, 1 - b1)
+        self.exp_avg_sq.mul_(b2).addcmul_(g, g, value=1 - b2)
+        step = float(self.steps)
+        step_size = self.lr / (1 - b1**step)
+        bias_correction2_sqrt = (1 - b2**step) ** 0.5
+        th.sqrt(self.exp_avg_sq, out=self._denom)
+        self._denom.div_(bias_correction2_sqrt).add_(self.eps)
+        self.param.addcdiv_(self.exp_avg, self._denom, value=-step_size)
+
+
+# -- the trainer ----------------------------------------------------------------------------------
+class BatchedPPO:
+    """``S`` independent SB3-PPO agents (one per seed) trained together (see module docstring).
+
+    Args:
+        venv: ``S · n_envs`` training environments in one SB3 ``VecEnv`` (a
+            :class:`~plantsim.envs.CISVecEnv` over one ``FMUPlantBatch`` is the fast choice):
+            instances ``j·n_envs … (j+1)·n_envs - 1`` belong to agent ``j`` and are seeded
+            ``seeds[j] + i`` — CISPPO's env seeding for that seed — at the first :meth:`train`.
+            Its rewards are the unscaled ones; finished episodes must report SB3's
+            ``info["terminal_observation"]``, ``info["TimeLimit.truncated"]`` and
+            ``info["episode"]["r"]``.
+        spec: the plant spec (for exporting agents that act in physical units).
+        config: hyperparameters shared by all agents; ``config.seed`` is ignored (``seeds``).
+        seeds: one seed per agent (non-negative integers).
+
+    Raises:
+        ConfigError: no seeds, a negative or non-integer seed, or a ``venv`` of the wrong size
+            or spaces.
+    """
+
+    def __init__(
+        self, venv: VecEnv, spec: PlantSpec, config: PPOConfig, seeds: Sequence[int]
+    ) -> None:
+        self.spec, self.config = spec, config
+        self.seeds = [_check_seed(s) for s in seeds]
+        if not self.seeds:
+            raise ConfigError("BatchedPPO needs at least one seed, got none")
+        S, n = len(self.seeds), config.n_envs
+        if venv.num_envs != S * n:
+            raise ConfigError(
+                f"the env has {venv.num_envs} instances but {S} seeds x PPOConfig.n_envs = {n} "
+                f"need {S * n}"
+            )
+        obs_shape, act_shape = venv.observation_space.shape, venv.action_space.shape
+        if obs_shape != (spec.n_x,) or act_shape != (spec.n_u,):
+            raise ConfigError(
+                f"the env's observation/action shapes {obs_shape}/{act_shape} do not fit plant "
+                f"{spec.name!r} with n_x = {spec.n_x}, n_u = {spec.n_u}"
+            )
+        wrapped = venv
+        while isinstance(wrapped, VecEnvWrapper):
+            if isinstance(wrapped, RewardNormalizer | VecNormalize):
+                raise ConfigError(
+                    f"pass the env without {type(wrapped).__name__}: BatchedPPO scales each "
+                    "agent's rewards itself (PPOConfig.normalize_reward)"
+                )
+            wrapped = wrapped.venv
+        self.venv = venv
+        self._act_low = np.asarray(venv.action_space.low, np.float32)
+        self._act_high = np.asarray(venv.action_space.high, np.float32)
+        self.episode_scores: list[list[float]] = [[] for _ in range(S)]
+        """Per agent: the unscaled score of every finished training episode, in order."""
+        self.seconds_rollout = 0.0
+        """Wall time spent collecting rollouts (env steps, forward passes, GAE), seconds."""
+        self.seconds_update = 0.0
+        """Wall time spent in PPO updates, seconds."""
+        self._episodes_done = 0
+        self._n_updates = 0
+        self._started = False
+        self._last_obs: NDArray[np.float32] = np.zeros((S, n, spec.n_x), np.float32)
+        self._last_starts = np.ones((S, n), dtype=bool)
+        self._scales = _RewardScales(S, n, config.gamma)
+        self._rollout = Rollout.empty(config.episode_steps, S, n, spec.n_x, spec.n_u)
+        self._init_from_sb3()
+
+    # -- set-up: SB3's initial weights and random streams, per seed --------------------------------
+    def _init_from_sb3(self) -> None:
+        S, hidden = len(self.seeds), list(self.config.net_arch)
+        states, self._gens, self._perm_rngs = [], [], []
+        with _global_rng_kept():
+            for s in self.seeds:
+                sb3 = CISPPO(None, self.spec, replace(self.config, seed=s))
+                states.append(sb3.model.policy.state_dict())
+                # the generators as SB3 leaves them after building the policy (CISPPO keeps them)
+                torch_state, numpy_state, _ = sb3._rng
+                g = th.Generator()
+                g.set_state(torch_state)
+                r = np.random.RandomState()  # noqa: NPY002  # SB3 shuffles with the legacy API
+                r.set_state(numpy_state)
+                self._gens.append(g)
+                self._perm_rngs.append(r)
+        self._net = _Stack(S, self.spec.n_x, hidden, self.spec.n_u)
+        for j, sd in enumerate(states):
+            self.set_policy_state(j, sd)
+        # torch's Adam as SB3 builds it (eps 1e-5); elementwise, so one flat tensor = S optimizers
+        self._opt = _Adam(self._net.flat, self._net.flat_grad, self.config.learning_rate)
+
+    def _layout(self, j: int) -> Iterator[tuple[str, int, tuple[Any, ...]]]:
+        """(SB3 parameter name, position ``i`` in :meth:`_Stack.split`, index of agent ``j``).
+
+        ``split(flat)[i][index]`` is the parameter in this module's orientation (hidden weights
+        ``(in, out)``, their biases ``(1, out)``, heads ``(out, in)`` and ``(out, 1)``);
+        :meth:`_to_sb3` turns it into SB3's (``(out, in)``, ``(out,)``).
+        """
+        S, L, v = len(self.seeds), len(self.config.net_arch), (slice(0, 1), slice(None))
+        yield "log_std", 2 * L + 2, (j,)
+        for k in range(L):
+            for name, row in (("policy_net", j), ("value_net", S + j)):
+                yield f"mlp_extractor.{name}.{2 * k}.weight", k, (row,)
+                yield f"mlp_extractor.{name}.{2 * k}.bias", L + k, (row,)
+        yield "action_net.weight", 2 * L, (j,)
+        yield "action_net.bias", 2 * L + 1, (j,)
+        yield "value_net.weight", 2 * L, (S + j, *v)
+        yield "value_net.bias", 2 * L + 1, (S + j, *v)
+
+    @staticmethod
+    def _transposed(name: str) -> bool:
+        return name.startswith("mlp_extractor") and name.endswith("weight")
+
+    @classmethod
+    def _to_sb3(cls, name: str, part: th.Tensor) -> th.Tensor:
+        if cls._transposed(name):
+            return part.T
+        return part if name.endswith("weight") else part.reshape(-1)
+
+    def set_policy_state(self, j: int, state: dict[str, th.Tensor]) -> None:
+        """Set agent ``j``'s weights from an SB3 ``ActorCriticPolicy`` ``state_dict``.
+
+        Only the weights: the Adam state, reward statistics and random streams stay as they are.
+
+        Raises:
+            IndexError: ``j`` is not an agent index.
+            ValueError: the state dict's names or shapes are not this network's.
+        """
+        j = self._check_agent(j)
+        expected = {name for name, _, _ in self._layout(j)}
+        if set(state) != expected:
+            raise ValueError(
+                f"state dict names {sorted(set(state) ^ expected)} do not match the network "
+                f"(net_arch {self.config.net_arch}, n_x {self.spec.n_x}, n_u {self.spec.n_u})"
+            )
+        params = self._net.params()
+        with th.no_grad():
+            for name, i, index in self._layout(j):
+                part = params[i][index]
+                src = th.as_tensor(state[name], dtype=th.float32)
+                want = tuple(self._to_sb3(name, part).shape)
+                if tuple(src.shape) != want:
+                    raise ValueError(f"{name} has shape {tuple(src.shape)}, expected {want}")
+                part.copy_(src.T if self._transposed(name) else src.reshape(part.shape))
+
+    def policy_state(self, j: int) -> dict[str, th.Tensor]:
+        """Agent ``j``'s weights as an SB3 ``ActorCriticPolicy`` ``state_dict`` (copies).
+
+        Raises:
+            IndexError: ``j`` is not an agent index.
+        """
+        j = self._check_agent(j)
+        params = self._net.params()
+        with th.no_grad():
+            return {
+                name: self._to_sb3(name, params[i][index]).contiguous().clone()
+                for name, i, index in self._layout(j)
+            }
+
+    # -- properties --------------------------------------------------------------------------------
+    @property
+    def n_agents(self) -> int:
+        """Number of agents ``S``."""
+        return len(self.seeds)
+
+    @property
+    def episodes_done(self) -> int:
+        """Training episodes so far, per agent."""
+        return self._episodes_done
+
+    @property
+    def noise_streams(self) -> list[th.Generator]:
+        """Per agent, the torch generator of its exploration noise ``ε`` (SB3 draws it from
+        torch's global generator; here it continues that stream as SB3 left it for the seed)."""
+        return self._gens
+
+    @property
+    def permutation_streams(self) -> list[np.random.RandomState]:
+        """Per agent, the numpy generator of its minibatch order (SB3 calls the global
+        ``np.random.permutation``; here each agent continues that stream for its seed)."""
+        return self._perm_rngs
+
+    def _check_agent(self, j: int) -> int:
+        if not (isinstance(j, int | np.integer) and 0 <= j < len(self.seeds)):
+            raise IndexError(f"agent index {j!r} is out of range 0..{len(self.seeds) - 1}")
+        return int(j)
+
+    # -- the network ----------------------------------------------------------------------------
+    def act_batch(self, x: ArrayLike) -> NDArray[np.float64]:
+        """Deterministic inputs of every agent ``(S, k, n_u)`` for states ``x`` ``(k, n_x)``.
+
+        Physical units, as :meth:`CISPPO.act_batch` (agreeing with it to float32 rounding).
+        """
+        xa = np.asarray(x, dtype=np.float64).reshape(-1, self.spec.n_x)
+        obs = th.from_numpy(scale_state(xa, self.spec.X))
+        with th.no_grad():
+            mean, _ = self._net.forward(obs.expand(len(self.seeds), -1, -1), cache=False)
+        a = mean.numpy().reshape(-1, self.spec.n_u)
+        return unscale_action(a, self.spec.U).reshape(len(self.seeds), len(xa), self.spec.n_u)
+
+    # -- training ----------------------------------------------------------------------------------
+    def train(
+        self, episodes: int, on_episodes: Callable[[int], None] | None = None
+    ) -> list[list[float]]:
+        """Train every agent ``episodes`` more episodes (a multiple of ``n_envs``).
+
+        Consecutive calls continue one run exactly (no env reset, same random streams), so with
+        the constant learning rate ``train(k); train(m)`` equals ``train(k + m)``.
+
+        Args:
+            episodes: episodes to add per agent.
+            on_episodes: called with the number of newly finished episodes, summed over agents.
+
+        Returns:
+            Per agent, the unscaled scores of the episodes finished in this call.
+
+        Raises:
+            ConfigError: ``episodes`` is negative or not a multiple of ``n_envs``.
+        """
+        n = self.config.n_envs
+        if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer):
+            raise ConfigError(f"episodes must be an integer, got {episodes!r}")
+        if episodes < 0 or episodes % n:
+            raise ConfigError(
+                f"episodes must be a non-negative multiple of n_envs = {n}, got {episodes}"
+            )
+        start = [len(s) for s in self.episode_scores]
+        th.set_num_threads(1)
+        if episodes and not self._started:
+            self._reset_env()
+        for _ in range(int(episodes) // n):
+            t0 = time.perf_counter()
+            self._collect(on_episodes)
+            t1 = time.perf_counter()
+            self.update(self._rollout)
+            self.seconds_rollout += t1 - t0
+            self.seconds_update += time.perf_counter() - t1
+        self._episodes_done += int(episodes)
+        return [s[k:] for s, k in zip(self.episode_scores, start, strict=True)]
+
+    def _reset_env(self) -> None:
+        S, n = len(self.seeds), self.config.n_envs
+        base = _base_env(self.venv)
+        # VecEnv.seed only offers consecutive seeds; agent j's instances get seeds[j] + i, which
+        # SB3's DummyVecEnv and plantsim's CISVecEnv read from _seeds at the next reset.
+        base._seeds = [s + i for s in self.seeds for i in range(n)]
+        obs = np.asarray(self.venv.reset(), dtype=np.float32)
+        self._last_obs = obs.reshape(S, n, self.spec.n_x)
+        self._last_starts = np.ones((S, n), dtype=bool)
+        self._started = True
+
+    def _collect(self, on_episodes: Callable[[int], None] | None) -> None:
+        """One rollout of ``n_steps`` per instance into ``self._rollout``, with GAE."""
+        S, n, T = len(self.seeds), self.config.n_envs, self.config.episode_steps
+        n_x, n_u, gamma = self.spec.n_x, self.spec.n_u, self.config.gamma
+        ro = self._rollout
+        eps = th.empty(S, n, n_u)
+        dones = np.zeros((S, n), dtype=bool)
+        for t in range(T):
+            obs_np = self._last_obs
+            with th.no_grad():
+                mean, values = self._net.forward(th.from_numpy(obs_np))
+                ro.values[t] = values.numpy()  # (a view of the net's buffers: copy it now)
+                for j, g in enumerate(self._gens):  # each agent's own noise stream
+                    eps[j].normal_(generator=g)
+                std = self._net.log_std.exp()  # SB3: ones_like(mean) * exp (the same numbers)
+                actions = mean + eps * std
+                log_prob = (
+                    -((actions - mean) ** 2) / (2 * std**2) - std.log() - _LOG_SQRT_2PI
+                ).sum(-1)
+            a = actions.numpy()
+            clipped = np.minimum(np.maximum(a, self._act_low), self._act_high)  # = np.clip
+            new_obs, raw, done_flat, infos = self.venv.step(clipped.reshape(S * n, n_u))
+            dones = np.asarray(done_flat, dtype=bool).reshape(S, n)
+            raw32 = np.asarray(raw, dtype=np.float32).reshape(S, n)
+            if self.config.normalize_reward:
+                rewards = self._scales(raw32, dones)
+            else:
+                rewards = raw32.copy()
+            new_obs = np.asarray(new_obs, dtype=np.float32).reshape(S, n, n_x)
+            if dones.any():
+                self._end_episodes(dones, infos, new_obs, rewards, on_episodes)
+            ro.observations[t] = obs_np
+            ro.actions[t] = a
+            ro.rewards[t] = rewards
+            ro.episode_starts[t] = self._last_starts
+            ro.log_probs[t] = log_prob.numpy()
+            self._last_obs = new_obs
+            self._last_starts = dones
+        with th.no_grad():
+            last_values = self._net.forward(th.from_numpy(self._last_obs))[1].numpy().copy()
+        ro.advantages[:], ro.returns[:] = compute_gae(
+            ro.rewards,
+            ro.values,
+            ro.episode_starts,
+            last_values,
+            dones,
+            gamma,
+            self.config.gae_lambda,
+        )
+
+    def _end_episodes(
+        self,
+        dones: NDArray[np.bool_],
+        infos: Sequence[dict[str, Any]],
+        new_obs: NDArray[np.float32],
+        rewards: NDArray[np.float32],
+        on_episodes: Callable[[int], None] | None,
+    ) -> None:
+        """Scores of finished episodes; SB3's bootstrap ``r̃ += γ V(o_T)`` on truncation."""
+        n = self.config.n_envs
+        terminal = new_obs.copy()
+        truncated = np.zeros_like(dones)
+        finished = 0
+        for i in np.flatnonzero(dones.reshape(-1)).tolist():
+            info = infos[i]
+            j, k = divmod(i, n)
+            term_obs = info.get("terminal_observation")
+            if term_obs is not None and info.get("TimeLimit.truncated", False):
+                truncated[j, k] = True
+                terminal[j, k] = term_obs
+            ep = info.get("episode")
+            if ep is not None:
+                self.episode_scores[j].append(float(ep["r"]))
+                finished += 1
+        if truncated.any():
+            with th.no_grad():
+                boot = (self._net.forward(th.from_numpy(terminal))[1] * self.config.gamma).numpy()
+            rewards[truncated] += boot[truncated]
+        if finished and on_episodes is not None:
+            on_episodes(finished)
+
+    def update(self, rollout: Rollout) -> None:
+        """One PPO update of every agent from ``rollout`` (SB3 ``PPO.train``, batched).
+
+        ``rollout`` must hold advantages and returns (:func:`compute_gae`, as :meth:`train`
+        computes them). Each agent draws its own minibatch order (``permutation`` of its numpy
+        stream, per epoch) and is updated only from its own data.
+
+        Raises:
+            ValueError: the rollout's shapes do not fit this trainer.
+        """
+        cfg = self.config
+        S, n_x, n_u = len(self.seeds), self.spec.n_x, self.spec.n_u
+        T, S_r, n = rollout.values.shape
+        if S_r != S or rollout.observations.shape != (T, S, n, n_x):
+            raise ValueError(
+                f"rollout has observations {rollout.observations.shape}, expected "
+                f"(T, {S}, n_envs, {n_x}) for {S} agents"
+            )
+        if rollout.actions.shape != (T, S, n, n_u):
+            raise ValueError(
+                f"rollout has actions {rollout.actions.shape}, expected {(T, S, n, n_u)}"
+            )
+        N = T * n
+
+        def flat(a: NDArray[np.float32], *tail: int) -> NDArray[np.float32]:
+            # SB3's swap_and_flatten per agent: sample index = instance * T + step
+            order = (1, 2, 0, *range(3, a.ndim))
+            return np.ascontiguousarray(a.transpose(order), dtype=np.float32).reshape(S, N, *tail)
+
+        # one table, one gather per minibatch: o, a, log π_old, Â, R̂ per sample (old values are
+        # only for SB3's value clipping, which PPOConfig does not use)
+        data = np.concatenate(
+            [
+                flat(rollout.observations, n_x),
+                flat(rollout.actions, n_u),
+                *(
+                    flat(a)[..., None]
+                    for a in (rollout.log_probs, rollout.advantages, rollout.returns)
+                ),
+            ],
+            axis=2,
+        ).reshape(S * N, -1)
+        k = n_x + n_u
+        offsets = (np.arange(S) * N)[:, None]
+        net = self._net
+        for _ in range(cfg.n_epochs):
+            perm = np.stack([r.permutation(N) for r in self._perm_rngs]) + offsets
+            for start in range(0, N, cfg.batch_size):
+                rows = perm[:, start : start + cfg.batch_size]
+                mb = th.from_numpy(np.take(data, rows.reshape(-1), axis=0)).view(*rows.shape, -1)
+                mean, values = net.forward(mb[..., :n_x])
+                g_mean, g_values, g_log_std = _ppo_grads(
+                    mean,
+                    values,
+                    net.log_std,
+                    mb[..., n_x:k],
+                    mb[..., k].contiguous(),
+                    mb[..., k + 1].contiguous(),
+                    mb[..., k + 2].contiguous(),
+                    cfg,
+                )
+                net.backward(g_mean, g_values, g_log_std)  # ∇ of Σ_j L_j: agent j gets ∇L_j
+                self._clip_grad_norms()
+                self._opt.step()
+            self._n_updates += 1
+
+    def _clip_grad_norms(self) -> None:
+        """``torch.nn.utils.clip_grad_norm_`` per agent (its norm over all its parameters)."""
+        S, grads = len(self.seeds), self._net.grads()
+        norms = [th.linalg.vector_norm(g.view(g.shape[0] // S, S, -1), dim=-1) for g in grads]
+        # (S, n_params) rows, each reduced contiguously: the same order for any S
+        total = th.linalg.vector_norm(th.cat(norms, dim=0).T.contiguous(), dim=1)
+        coef = th.clamp(self.config.max_grad_norm / (total + 1e-6), max=1.0)
+        for g in grads:
+            g.view(g.shape[0] // S, S, -1).mul_(coef[None, :, None])
+
+    # -- export ------------------------------------------------------------------------------------
+    def agent(self, j: int) -> CISPPO:
+        """Agent ``j`` as an ordinary :class:`CISPPO` (no training env), ready to act and save.
+
+        Its SB3 policy holds agent ``j``'s weights and Adam state, its reward statistics and
+        episode count are agent ``j``'s, so ``agent(j).save(folder)`` writes the ``policy.zip``
+        (an SB3 PPO zip: ``stable_baselines3.PPO.load`` reads it) and ``agent.json`` that
+        :meth:`CISPPO.load` reads.
+        """
+        j = self._check_agent(j)
+        cfg = replace(self.config, seed=self.seeds[j])
+        with _global_rng_kept():
+            out = CISPPO(None, self.spec, cfg)
+        policy = out.model.policy
+        policy.load_state_dict(self.policy_state(j), strict=True)
+        opt = self._opt
+        if opt.steps:  # agent j's Adam state, in torch's format and SB3's layout
+            moments = {
+                "exp_avg": self._net.split(opt.exp_avg),
+                "exp_avg_sq": self._net.split(opt.exp_avg_sq),
+            }
+            parts = {name: (i, index) for name, i, index in self._layout(j)}
+            for name, p in policy.named_parameters():
+                i, index = parts[name]
+                policy.optimizer.state[p] = {
+                    "step": th.tensor(float(opt.steps), dtype=th.float32),
+                    **{
+                        key: self._to_sb3(name, m[i][index]).contiguous().clone()
+                        for key, m in moments.items()
+                    },
+                }
+        out._ret_rms.mean = np.float64(self._scales.mean[j])
+        out._ret_rms.var = np.float64(self._scales.var[j])
+        out._ret_rms.count = float(self._scales.count[j])
+        out._episodes_done = self._episodes_done
+        out.episode_scores = list(self.episode_scores[j])
+        out._rng = (self._gens[j].get_state(), self._perm_rngs[j].get_state(), random.getstate())
+        out.model.num_timesteps = self._episodes_done * self.config.episode_steps
+        out.model._n_updates = self._n_updates
+        return out
+
+    def parameters_digest(self, j: int) -> str:
+        """SHA-256 of agent ``j``'s weights; equals :meth:`CISPPO.parameters_digest` of
+        :meth:`agent` ``(j)``."""
+        h = hashlib.sha256()
+        for name, p in sorted(self.policy_state(j).items()):
+            h.update(name.encode())
+            h.update(p.numpy().tobytes())
+        return h.hexdigest()
+
+
+def _check_seed(s: Any) -> int:
+    if isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 0:
+        raise ConfigError(f"seeds must be non-negative integers, got {s!r}")
+    return int(s)
