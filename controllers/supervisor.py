@@ -22,6 +22,14 @@ tolerance covering model–plant disagreement) or certified, so ``x_{k+1} ∈ R`
 Outside ``R`` nothing is promised: the supervisor records ``outside_set``, warns once, and uses
 the backup controller (or, without one, the agent's proposal).
 
+Beyond the paper, the online update carries an **anchor** (see
+:meth:`controllers.ppo.CISPPO.online_update`): the policy's mean is held near known-safe actions —
+a uniform (reservoir) sample of the agent's own checked-safe steps, plus the *lessons*: at every
+state where the agent was unsafe, the input finally applied (retrained, backup controller or
+certified table). Plain PPO updates at single states were measured to make the agent worse
+elsewhere (the network is global); the anchor keeps them local and lets the agent learn the
+backup's action instead of being rescued at the same place again.
+
 Every step yields a :class:`Decision` — source of the applied input, tries, updates, ``x̂'``,
 margin, a reason code and text, the time spent — which the closed-loop runner stores; nothing
 falls back silently.
@@ -134,14 +142,27 @@ class SupervisorConfig:
     anchor_weight: float = 1.0
     """Weight of the anchor term (0: the paper's plain PPO update)."""
     anchor_size: int = 256
-    """How many recent states with a checked-safe agent action serve as anchors."""
+    """How many states with a checked-safe agent action serve as anchors: a uniform sample
+    (reservoir) over every such step so far, so the anchors cover where the loop has been."""
+    anchor_sampling: str = "reservoir"
+    """``"reservoir"`` (uniform over all safe steps so far) or ``"recent"`` (the last ones)."""
+    lesson_size: int = 512
+    """How many corrections are kept as anchors too: at a state where the agent was unsafe, the
+    input finally applied (retrained, backup controller or certified table) — so the agent learns
+    the backup's safe action instead of being rescued at the same place again (beyond the
+    paper; 0 turns it off)."""
     use_backup_controller: bool = True
     """After ``max_itr``: try the backup controller (if given) before the backup table."""
     seed: int = 0
     """Seed of the generator that draws the tuples' inputs."""
 
     def __post_init__(self) -> None:
-        for name in ("max_itr", "anchor_size", "seed"):
+        if self.anchor_sampling not in ("reservoir", "recent"):
+            raise ConfigError(
+                f"SupervisorConfig.anchor_sampling = {self.anchor_sampling!r} is not valid; "
+                "choose one of: reservoir, recent"
+            )
+        for name in ("max_itr", "anchor_size", "lesson_size", "seed"):
             if getattr(self, name) < 0:
                 raise ConfigError(
                     f"SupervisorConfig.{name} must be >= 0, got {getattr(self, name)}"
@@ -263,11 +284,9 @@ class SafetySupervisor:
         self.rules = TransitionRules(self.spec, self.region, env_config or EnvConfig(), reward_in)
         self.stats = SupervisorStats()
         self._rng = np.random.default_rng(self.config.seed)
-        n, nx, nu = self.config.anchor_size, self.spec.n_x, self.spec.n_u
-        self._anchor_x = np.zeros((n, nx))
-        self._anchor_u = np.zeros((n, nu))
-        self._anchor_n = 0
-        self._anchor_i = 0
+        nx, nu, cfg = self.spec.n_x, self.spec.n_u, self.config
+        self._safe = _Memory(cfg.anchor_size, nx, nu, cfg.anchor_sampling, [cfg.seed, 1])
+        self._lessons = _Memory(cfg.lesson_size, nx, nu, "recent", [cfg.seed, 2])
         self._warned_outside = False
         self._nan_x = np.full(nx, np.nan)
         self._A, self._b = self.region.A, self.region.b
@@ -286,23 +305,15 @@ class SafetySupervisor:
         """The tuple generator's state plus the anchors (to resume a run exactly)."""
         return {
             "rng": self._rng.bit_generator.state,
-            "anchor_x": self._anchor_x.tolist(),
-            "anchor_u": self._anchor_u.tolist(),
-            "anchor_n": self._anchor_n,
-            "anchor_i": self._anchor_i,
+            "safe": self._safe.state(),
+            "lessons": self._lessons.state(),
         }
 
     def set_rng_state(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`rng_state` returned."""
         self._rng.bit_generator.state = state["rng"]
-        self._anchor_x = np.asarray(state["anchor_x"], dtype=np.float64).reshape(
-            self._anchor_x.shape
-        )
-        self._anchor_u = np.asarray(state["anchor_u"], dtype=np.float64).reshape(
-            self._anchor_u.shape
-        )
-        self._anchor_n = int(state["anchor_n"])
-        self._anchor_i = int(state["anchor_i"])
+        self._safe.set_state(state["safe"])
+        self._lessons.set_state(state["lessons"])
 
     # -- the runner-facing adapter ----------------------------------------------------------------
     def certify(self, x: ArrayLike, u: ArrayLike) -> Certified:
@@ -337,7 +348,7 @@ class SafetySupervisor:
             return self._outside(xa, u0, t0)
         v = self.check.check(xa, u0)
         if v.safe[0]:
-            self._remember(xa, u0)
+            self._safe.add(xa, u0)
             dt = time.perf_counter() - t0
             st.seconds_safe += dt
             return Decision(u0, u0, "agent", 1, 0, v.x_pred[0], float(v.margin[0]), "safe", dt)
@@ -353,7 +364,7 @@ class SafetySupervisor:
             if v.safe[0]:
                 st.updates += updates
                 st.resolved_by_retraining += 1
-                self._remember(xa, u_k)
+                self._lessons.add(xa, u_k)
                 dt = time.perf_counter() - t0
                 st.seconds_retraining += dt
                 return Decision(
@@ -378,7 +389,7 @@ class SafetySupervisor:
         # a robust check may call a nominally-inside prediction unsafe: score by the verdict
         reward = np.where(v.safe, reward, self.rules.cfg.r2)
         x_next = np.where(v.safe[:, None], x_next, xs)
-        m = self._anchor_n
+        ax, au = self._anchors()
         self.agent.online_update(
             xs,
             us,
@@ -386,20 +397,18 @@ class SafetySupervisor:
             x_next,
             learning_rate=cfg.learning_rate,
             n_epochs=cfg.n_epochs,
-            anchor_x=self._anchor_x[:m] if m else None,
-            anchor_u=self._anchor_u[:m] if m else None,
+            anchor_x=ax,
+            anchor_u=au,
             anchor_weight=cfg.anchor_weight,
         )
 
-    def _remember(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> None:
-        """Keep ``(x, u)`` (a checked-safe agent action) as an anchor, in a ring buffer."""
-        if self.config.anchor_size == 0:
-            return
-        i = self._anchor_i
-        self._anchor_x[i] = x
-        self._anchor_u[i] = u
-        self._anchor_i = (i + 1) % self.config.anchor_size
-        self._anchor_n = min(self._anchor_n + 1, self.config.anchor_size)
+    def _anchors(self) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        """The anchor states and inputs: sampled safe steps plus the kept corrections."""
+        xs, us = self._safe.items()
+        xl, ul = self._lessons.items()
+        if len(xs) + len(xl) == 0:
+            return None, None
+        return np.vstack([xs, xl]), np.vstack([us, ul])
 
     def _backup(
         self, x: NDArray[np.float64], u0: NDArray[np.float64], updates: int, t0: float
@@ -410,6 +419,7 @@ class SafetySupervisor:
             v = self.check.check(x, ub)
             if v.safe[0]:
                 st.backup_controller += 1
+                self._lessons.add(x, ub)
                 return Decision(
                     u0, ub, "backup_controller", tries, updates, v.x_pred[0],
                     float(v.margin[0]), "max_itr_controller", time.perf_counter() - t0,
@@ -417,6 +427,7 @@ class SafetySupervisor:
         ub = np.asarray(self.backup.backup_input(x), dtype=np.float64).reshape(self.spec.n_u)
         v = self.check.check(x, ub)  # for the record only: the table's input is certified
         st.backup_table += 1
+        self._lessons.add(x, ub)
         return Decision(
             u0, ub, "backup_table", tries, updates, v.x_pred[0], float(v.margin[0]),
             "max_itr_table", time.perf_counter() - t0,
@@ -440,6 +451,50 @@ class SafetySupervisor:
         return Decision(
             u0, ub, "outside", 0, 0, self._nan_x, float("nan"), reason, time.perf_counter() - t0
         )
+
+
+class _Memory:
+    """A fixed-size buffer of ``(x, u)`` pairs: a uniform reservoir sample of everything added
+    (Vitter's algorithm R, own generator) or the most recent ones."""
+
+    def __init__(self, size: int, n_x: int, n_u: int, mode: str, seed: list[int]) -> None:
+        self.size, self.mode = size, mode
+        self.x = np.zeros((size, n_x))
+        self.u = np.zeros((size, n_u))
+        self.seen = 0
+        self._rng = np.random.default_rng(seed)
+
+    def add(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> None:
+        if self.size == 0:
+            return
+        if self.seen < self.size:
+            i = self.seen
+        elif self.mode == "recent":
+            i = self.seen % self.size
+        else:
+            i = int(self._rng.integers(0, self.seen + 1))
+        self.seen += 1
+        if i < self.size:
+            self.x[i] = x
+            self.u[i] = u
+
+    def items(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        n = min(self.seen, self.size)
+        return self.x[:n], self.u[:n]
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "x": self.x.tolist(),
+            "u": self.u.tolist(),
+            "seen": self.seen,
+            "rng": self._rng.bit_generator.state,
+        }
+
+    def set_state(self, d: dict[str, Any]) -> None:
+        self.x = np.asarray(d["x"], dtype=np.float64).reshape(self.x.shape)
+        self.u = np.asarray(d["u"], dtype=np.float64).reshape(self.u.shape)
+        self.seen = int(d["seen"])
+        self._rng.bit_generator.state = d["rng"]
 
 
 def decision_columns(decisions: list[Decision]) -> dict[str, Any]:

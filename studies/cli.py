@@ -5,7 +5,8 @@
     plantsim study offline-training [--preset quick|default|paper] [...]
     plantsim study sampling-efficiency [--preset quick|default|paper] [...]
     plantsim study online-stability [--preset quick|default|paper] [--agent PATH] [...]
-    plantsim study robust-stability [--preset quick|default|paper] [--agent PATH] [...]
+    plantsim study online-robust [--preset quick|default|paper] [--agent PATH] [...]
+    plantsim study timing [--preset quick|default|paper]
     plantsim --help
 
 Each study module registers its own sub-command; unknown arguments are an error naming them.
@@ -59,10 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     from studies import (
         offline_training,
+        online_robust,
         online_stability,
-        robust_stability,
         sampling_efficiency,
         sets_study,
+        timing,
     )
 
     sets_study.add_cli(sub)
@@ -71,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     offline_training.add_cli(studies)
     sampling_efficiency.add_cli(studies)
     online_stability.add_cli(studies)
-    robust_stability.add_cli(studies)
+    online_robust.add_cli(studies)
+    timing.add_cli(studies)
     return parser
 
 

@@ -300,3 +300,36 @@ def test_fmu_model_stepping_on_equals_a_fresh_reset(cis) -> None:
         fresh.reset(x)
         assert np.array_equal(pred, fresh.step(u))
         x = pred
+
+
+def test_anchor_memories_reservoir_is_uniform_and_recent_keeps_the_last() -> None:
+    from controllers.supervisor import _Memory
+
+    res, rec = _Memory(256, 1, 1, "reservoir", [0, 1]), _Memory(256, 1, 1, "recent", [0, 2])
+    for i in range(20_000):
+        res.add(np.array([float(i)]), np.array([0.0]))
+        rec.add(np.array([float(i)]), np.array([0.0]))
+    kept = res.items()[0][:, 0]
+    assert len(kept) == 256 and len(np.unique(kept)) == 256
+    # a uniform sample of 0..19999: mean 10,000 with std 5,774 / sqrt(256) = 361
+    assert abs(kept.mean() - 10_000) < 4 * 361
+    assert np.mean(kept < 10_000) == pytest.approx(0.5, abs=0.15)
+    assert sorted(rec.items()[0][:, 0]) == list(range(20_000 - 256, 20_000))
+    clone = _Memory(256, 1, 1, "reservoir", [9, 9])
+    clone.set_state(res.state())
+    for m in (res, clone):
+        m.add(np.array([-1.0]), np.array([0.0]))
+    assert np.array_equal(res.items()[0], clone.items()[0])
+
+
+def test_backup_inputs_become_lessons(cis, check) -> None:
+    agent = ConstantAgent(315.0)
+    sup = SafetySupervisor(check, agent, cis, SupervisorConfig(max_itr=0))
+    x = next(x for x in boundary_states(cis) if not check.check(x, [315.0]).safe[0])
+    d = sup.decide(x)
+    ax, au = sup._anchors()
+    assert d.source == "backup_table"
+    assert np.array_equal(ax[-1], x) and np.array_equal(au[-1], d.u_applied)
+    off = SafetySupervisor(check, agent, cis, SupervisorConfig(max_itr=0, lesson_size=0))
+    off.decide(x)
+    assert off._anchors() == (None, None)

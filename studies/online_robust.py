@@ -1,4 +1,4 @@
-"""Robust online stability and timing (paper Sec. 6.2-6.3): the worst-case check under disturbance.
+"""Robust online stability (paper Sec. 6.2): the worst-case check under disturbance.
 
 An agent trained offline on the **RCIS** ``R_r`` (by default run 1 of
 ``<out>/robust/offline-training/<preset>``, made by ``plantsim study offline-training --set-file
@@ -15,19 +15,16 @@ CSTR FMU while a disturbance acts on ``(c_Af, T_f)``. One *arm* per pair (check,
   calls worst for the applied input).
 
 Each arm starts from the same offline agent and the same initial states in ``R_r``, learns
-online, and counts the episodes that leave ``R_r`` from the plant's trajectories. The timing
-part measures each check on states and actions of the online run — one check, and one online
-update's 10 checks — beside the paper's 0.20 s per MILP and ≈2 s per update (Gurobi, i7-10700)
-within a 6 s sampling time. Outputs in ``<out>/robust-stability/<preset>/``: ``results.json``,
-``arms.csv``, ``timing.csv``, ``exits.png``, ``config.json``, ``arms/<arm>/`` (resumable state
-and episode rows).
+online, and counts the episodes that leave ``R_r`` from the plant's trajectories. The cost of
+each check is the timing study's (:mod:`studies.timing`). Outputs in
+``<out>/online-robust/<preset>/``: ``results.json``, ``arms.csv``, ``exits.png``,
+``config.json``, ``arms/<arm>/`` (resumable state and episode rows).
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
-import statistics
 import sys
 import time
 from dataclasses import dataclass, field
@@ -48,9 +45,9 @@ from studies.evaluation import EvalConfig, failure_rate
 from studies.offline_training import PRESETS, check_study_basics, load_preset, prepare_test_states
 from studies.online_stability import run_online
 
-__all__ = ["PAPER", "RobustStabilityConfig", "add_cli", "main"]
+__all__ = ["PAPER", "OnlineRobustConfig", "add_cli", "main"]
 
-STUDY = "robust-stability"
+STUDY = "online-robust"
 CHECKS = ("sound", "closed-form", "milp", "nominal")
 DISTURBANCES = ("uniform", "adversarial")
 SLOW_CHECKS = ("milp", "sound")
@@ -69,11 +66,11 @@ PAPER = {
 
 
 @dataclass(frozen=True)
-class RobustStabilityConfig:
-    """The robust-stability study; presets in ``studies/presets/robust_stability/``."""
+class OnlineRobustConfig:
+    """The online-robust study; presets in ``studies/presets/online_robust/``."""
 
     preset: str = "default"
-    """Name of the result folder ``<out>/robust-stability/<preset>``."""
+    """Name of the result folder ``<out>/online-robust/<preset>``."""
     episodes: int = 1_000
     """Online episodes per arm (paper: 10,000)."""
     milp_episodes: int = 20
@@ -99,8 +96,6 @@ class RobustStabilityConfig:
     """Reward and reset rules of the online updates (the offline env's, on R_r)."""
     evaluation: EvalConfig = field(default_factory=EvalConfig)
     """The nominal failure-rate test of the offline agent on test states in R_r."""
-    timing_samples: int = 200
-    """(x, u) pairs of the online run on which each check is timed."""
     chunk: int = 250
     """Episodes between two saved states of an arm."""
     out: str = "results"
@@ -108,10 +103,10 @@ class RobustStabilityConfig:
 
     def __post_init__(self) -> None:
         check_study_basics(self.preset, 1, self.seed, 0)
-        for name in ("episodes", "milp_episodes", "episode_steps", "timing_samples", "chunk"):
+        for name in ("episodes", "milp_episodes", "episode_steps", "chunk"):
             if getattr(self, name) < 1:
                 raise ConfigError(
-                    f"RobustStabilityConfig.{name} must be >= 1, got {getattr(self, name)}"
+                    f"OnlineRobustConfig.{name} must be >= 1, got {getattr(self, name)}"
                 )
         for name, given, valid in (
             ("checks", self.checks, CHECKS),
@@ -120,7 +115,7 @@ class RobustStabilityConfig:
             bad = [g for g in given if g not in valid]
             if bad or not given:
                 raise ConfigError(
-                    f"RobustStabilityConfig.{name} = {list(given)} is not valid; choose from: "
+                    f"OnlineRobustConfig.{name} = {list(given)} is not valid; choose from: "
                     f"{', '.join(valid)}"
                 )
         if not (self.episode_steps == self.env.episode_steps == self.evaluation.episode_steps):
@@ -175,7 +170,7 @@ def _load_rcis(path: str) -> Any:
         raise ConfigError(f"set file {p} cannot be used as the RCIS: {e}") from e
 
 
-def _arms(cfg: RobustStabilityConfig) -> list[tuple[str, str]]:
+def _arms(cfg: OnlineRobustConfig) -> list[tuple[str, str]]:
     arms = []
     for c in cfg.checks:
         for d in cfg.disturbances:
@@ -185,12 +180,12 @@ def _arms(cfg: RobustStabilityConfig) -> list[tuple[str, str]]:
     return arms
 
 
-def main(config: RobustStabilityConfig | None = None) -> Path:
-    """Run (or resume) every arm and the timing part; returns the results folder."""
+def main(config: OnlineRobustConfig | None = None) -> Path:
+    """Run (or resume) every arm; returns the results folder."""
     from plantsim.fmu_plant import cstr_batch
     from plantsim.model import cstr_model
 
-    cfg = config or RobustStabilityConfig()
+    cfg = config or OnlineRobustConfig()
     t_start = time.perf_counter()
     rcis = _load_rcis(cfg.set_file)
     if not (cfg.agent_folder / "agent.json").exists():
@@ -260,60 +255,16 @@ def main(config: RobustStabilityConfig | None = None) -> Path:
             **stats,
             "wall_seconds": time.perf_counter() - t0,
         }
-    timing = _timing(cfg, Rr, offline)
-    _write(folder, cfg, arms, timing, f_off, test_digest, rcis, t_start)
+    _write(folder, cfg, arms, f_off, test_digest, t_start)
     return folder
-
-
-def _timing(cfg: RobustStabilityConfig, Rr: Any, agent: CISPPO) -> dict[str, Any]:
-    """Median cost of one check and of one update's ``n_tuples`` checks, per check kind."""
-    rng = np.random.default_rng(cfg.seed + 1)
-    xs = Rr.sample(rng, cfg.timing_samples)
-    us = agent.act_batch(xs)
-    n_t = cfg.supervisor.n_tuples
-    out: dict[str, Any] = {}
-    kinds = [("nominal", False), ("closed-form", False), ("sound", False), ("milp", False),
-             ("milp", True)]  # fmt: skip
-    ref = None
-    for kind, rebuild in kinds:
-        check = make_check(kind, Rr, rebuild=rebuild)
-        name = f"{kind}{'-rebuilt' if rebuild else ''}"
-        reps = min(cfg.timing_samples, 30) if kind == "milp" else cfg.timing_samples
-        one, margins = [], []
-        for i in range(reps):
-            t0 = time.perf_counter()
-            v = check.check(xs[i], us[i])
-            one.append(time.perf_counter() - t0)
-            margins.append(float(v.margin[0]))
-        upd = []
-        for i in range(max(1, reps // 5)):
-            xb = np.tile(xs[i], (n_t, 1))
-            ub = agent.sample(xs[i], n_t, rng)
-            t0 = time.perf_counter()
-            check.check(xb, ub)
-            upd.append(time.perf_counter() - t0)
-        out[name] = {
-            "seconds_per_check": statistics.median(one),
-            "seconds_per_update_checks": statistics.median(upd),
-            "samples": reps,
-        }
-        if kind == "closed-form":
-            ref = np.array(margins)
-        elif kind == "milp" and ref is not None:
-            out[name]["max_abs_margin_diff_vs_closed_form"] = float(
-                np.max(np.abs(np.array(margins) - ref[:reps]))
-            )
-    return out
 
 
 def _write(
     folder: Path,
-    cfg: RobustStabilityConfig,
+    cfg: OnlineRobustConfig,
     arms: dict[str, Any],
-    timing: dict[str, Any],
     f_off: Any,
     test_digest: str,
-    rcis: Any,
     t_start: float,
 ) -> None:
     cols = ["arm", "check", "disturbance", "episodes", "episodes_left_R_r", "left_percent",
@@ -321,14 +272,6 @@ def _write(
             "updates", "mean_seconds_safe_step", "wall_seconds"]  # fmt: skip
     write_csv_atomic(
         folder / "arms.csv", cols, [[k] + [a[c] for c in cols[1:]] for k, a in arms.items()]
-    )
-    write_csv_atomic(
-        folder / "timing.csv",
-        ["check", "seconds_per_check", "seconds_per_update_checks", "samples"],
-        [
-            [k, v["seconds_per_check"], v["seconds_per_update_checks"], v["samples"]]
-            for k, v in timing.items()
-        ],  # fmt: skip
     )
     results = {
         "study": STUDY,
@@ -340,7 +283,6 @@ def _write(
         "offline_failure_percent": 100 * f_off.rate,
         "n_test": f_off.n_episodes,
         "arms": arms,
-        "timing": timing,
         "paper": PAPER,
         "wall_seconds_total": time.perf_counter() - t_start,
     }
@@ -355,16 +297,10 @@ def _write(
             f"{a['updates']:>8}{1e6 * a['mean_seconds_safe_step']:>9.1f}"
         )
     print("paper: MILP 0 of 10,000 left R_r; nominal check 0.28%")
-    for k, v in timing.items():
-        print(
-            f"timing {k:<14} {1e3 * v['seconds_per_check']:8.3f} ms/check "
-            f"{1e3 * v['seconds_per_update_checks']:8.2f} ms/update"
-        )
-    print("paper: 200 ms per MILP, ~2 s per update, 6 s sampling time")
     print(f"results: {cfg.folder}", file=sys.stderr)
 
 
-def _plot(folder: Path, arms: dict[str, Any], cfg: RobustStabilityConfig) -> None:
+def _plot(folder: Path, arms: dict[str, Any], cfg: OnlineRobustConfig) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -392,9 +328,9 @@ def _plot(folder: Path, arms: dict[str, Any], cfg: RobustStabilityConfig) -> Non
     plt.close(fig)
 
 
-def config_from_args(args: argparse.Namespace) -> RobustStabilityConfig:
+def config_from_args(args: argparse.Namespace) -> OnlineRobustConfig:
     """The preset named on the command line, with the overrides given there."""
-    cfg = load_preset(RobustStabilityConfig, "robust_stability", args.preset)
+    cfg = load_preset(OnlineRobustConfig, "online_robust", args.preset)
     changes: dict[str, Any] = {}
     for name in ("agent", "set_file", "out", "episodes"):
         v = getattr(args, name)
@@ -402,13 +338,13 @@ def config_from_args(args: argparse.Namespace) -> RobustStabilityConfig:
             changes[name] = v
     if args.checks:
         changes["checks"] = args.checks.split(",")
-    return from_dict(RobustStabilityConfig, {**to_dict(cfg), **changes}) if changes else cfg
+    return from_dict(OnlineRobustConfig, {**to_dict(cfg), **changes}) if changes else cfg
 
 
 def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``robust-stability`` on a ``study`` sub-command's subparsers."""
+    """Register ``online-robust`` on a ``study`` sub-command's subparsers."""
     p = subparsers.add_parser(
-        STUDY, help="worst-case checks under disturbance: exits from R_r, timing (Sec. 6.2-6.3)"
+        STUDY, help="worst-case vs nominal checks under disturbance: exits from R_r (Sec. 6.2)"
     )
     p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
     p.add_argument("--agent", help="saved RCIS-trained agent folder")

@@ -1,4 +1,4 @@
-"""End-to-end test of the robust-stability study (tiny sizes, real FMU, a real certified RCIS)."""
+"""End-to-end test of the online-robust study (tiny sizes, real FMU, a real certified RCIS)."""
 
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch, cstr_plant
 from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, compute_invariant_set
 from plantsim.io import read_json
-from studies import robust_stability
+from studies import online_robust
 from studies.offline_training import load_preset
-from studies.robust_stability import RobustStabilityConfig, make_check
+from studies.online_robust import OnlineRobustConfig, make_check
 from studies.runner import run_closed_loop
 
 
@@ -38,7 +38,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return {"rcis": rcis, "set_file": set_file, "agent": root / "agent"}
 
 
-def _cfg(setup: dict, out: Path, **kw) -> RobustStabilityConfig:
+def _cfg(setup: dict, out: Path, **kw) -> OnlineRobustConfig:
     data = {
         "preset": "custom-tiny",
         "episodes": 4,
@@ -47,18 +47,17 @@ def _cfg(setup: dict, out: Path, **kw) -> RobustStabilityConfig:
         "env": {"episode_steps": 30},
         "evaluation": {"n_states": 40, "batch": 40, "seed": 1, "episode_steps": 30},
         "chunk": 2,
-        "timing_samples": 10,
         "supervisor": {"max_itr": 2, "anchor_size": 16},
         "agent": str(setup["agent"]),
         "set_file": str(setup["set_file"]),
         "out": str(out),
         **kw,
     }
-    return from_dict(RobustStabilityConfig, data)
+    return from_dict(OnlineRobustConfig, data)
 
 
 def test_worst_case_arms_stay_in_the_rcis(setup: dict, tmp_path: Path) -> None:
-    folder = robust_stability.main(_cfg(setup, tmp_path))
+    folder = online_robust.main(_cfg(setup, tmp_path))
     res = read_json(folder / "results.json")
     arms = res["arms"]
     assert set(arms) == {
@@ -67,9 +66,7 @@ def test_worst_case_arms_stay_in_the_rcis(setup: dict, tmp_path: Path) -> None:
     }  # fmt: skip
     for name in ("sound-uniform", "sound-adversarial"):
         assert arms[name]["episodes_left_R_r"] == 0 and arms[name]["steps_outside_R_r"] == 0
-    assert {"milp", "milp-rebuilt", "closed-form", "sound", "nominal"} <= set(res["timing"])
-    assert res["timing"]["milp"]["max_abs_margin_diff_vs_closed_form"] < 1e-6
-    for name in ("arms.csv", "timing.csv", "exits.png", "config.json"):
+    for name in ("arms.csv", "exits.png", "config.json"):
         assert (folder / name).exists()
 
 
@@ -95,8 +92,28 @@ def test_bad_settings_and_missing_inputs(setup: dict, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="checks"):
         _cfg(setup, tmp_path, checks=["gurobi"])
     with pytest.raises(ConfigError, match="offline-training"):
-        robust_stability.main(_cfg(setup, tmp_path, agent=str(tmp_path / "none")))
+        online_robust.main(_cfg(setup, tmp_path, agent=str(tmp_path / "none")))
     with pytest.raises(ConfigError, match="--robust"):
-        robust_stability.main(_cfg(setup, tmp_path, set_file=str(tmp_path / "x.json")))
+        online_robust.main(_cfg(setup, tmp_path, set_file=str(tmp_path / "x.json")))
     for preset in ("quick", "default", "paper"):
-        assert load_preset(RobustStabilityConfig, "robust_stability", preset).preset == preset
+        assert load_preset(OnlineRobustConfig, "online_robust", preset).preset == preset
+
+
+def test_timing_study_reports_every_check(setup: dict, tmp_path: Path) -> None:
+    from studies import timing
+
+    cfg = from_dict(
+        timing.TimingConfig,
+        {"preset": "custom-tiny", "samples": 8, "updates": 2, "set_file": str(setup["set_file"]),
+         "out": str(tmp_path)},
+    )  # fmt: skip
+    res = read_json(timing.main(cfg) / "results.json")
+    assert set(res["checks"]) == {"nominal", "closed-form", "milp", "milp-rebuilt", "sound"}
+    for v in res["checks"].values():
+        assert 0 < v["check"]["median"] <= v["check"]["p95"] <= v["check"]["max"]
+        assert v["check"]["n"] == 8 and v["update"]["n"] == 2
+    assert res["checks"]["milp"]["max_abs_margin_diff_vs_closed_form"] < 1e-6
+    assert res["checks"]["milp"]["decisions_differ"] == 0
+    assert (cfg.folder / "timing.png").stat().st_size > 10_000
+    for preset in ("quick", "default", "paper"):
+        assert load_preset(timing.TimingConfig, "timing", preset).preset == preset

@@ -1,0 +1,233 @@
+"""Timing study (paper Sec. 6.3): the cost of one safety check and of one online update.
+
+The paper solved its MILP in Pyomo with Gurobi (i7-10700): 0.20 s per check, about 2 s per online
+update (10 tuples, 10 MILPs), against a sampling time of 6 s. Here each check of
+:mod:`controllers.safety` / :mod:`controllers.robust` — nominal, closed form, the paper's MILP
+kept persistent, the MILP rebuilt every check (what a straightforward Pyomo script does), and the
+sound check — is timed on the same seeded states uniform in ``R_r`` and inputs uniform in ``U``
+(the cost does not depend on the agent), one row per call as online; an *update* is one call on
+``n_tuples`` rows at one state (the supervisor checks its tuples in one batch).
+
+Outputs in ``<out>/timing/<preset>/``: ``results.json`` (median, p95, max per check and per
+update, the paper's values, the MILP-vs-closed-form agreement on every timed case),
+``timing.csv`` (every measurement), ``timing.png`` (distributions on a log axis with the paper's
+values and the sampling time), ``config.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.cstr import CSTR_SPEC
+from plantsim.io import write_csv_atomic, write_json_atomic
+from studies.offline_training import PRESETS, check_study_basics, load_preset
+from studies.online_robust import _load_rcis, make_check
+
+__all__ = ["PAPER", "TimingConfig", "add_cli", "main"]
+
+STUDY = "timing"
+PAPER = {"seconds_per_milp": 0.20, "seconds_per_update": 2.0, "sampling_time_seconds": 6.0}
+"""Paper Sec. 6.3 (Pyomo + Gurobi, Intel i7-10700)."""
+KINDS = (
+    ("nominal", False),
+    ("closed-form", False),
+    ("milp", False),
+    ("milp", True),
+    ("sound", False),
+)
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """The timing study; presets in ``studies/presets/timing/``."""
+
+    preset: str = "default"
+    """Name of the result folder ``<out>/timing/<preset>``."""
+    samples: int = 500
+    """Single-row checks timed per kind (seeded states in R_r, inputs in U)."""
+    updates: int = 100
+    """Updates timed per kind (``n_tuples`` rows at one state)."""
+    n_tuples: int = 10
+    """Tuples per update (paper Sec. 6.3: 10)."""
+    seed: int = 3
+    """Seed of the states and inputs."""
+    set_file: str = "results/sets/rcis.json"
+    """The RCIS set file."""
+    out: str = "results"
+    """Results root."""
+
+    def __post_init__(self) -> None:
+        check_study_basics(self.preset, 1, self.seed, 0)
+        for name in ("samples", "updates", "n_tuples"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"TimingConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+    @property
+    def folder(self) -> Path:
+        """Where this study's results go."""
+        return Path(self.out) / STUDY / self.preset
+
+
+def _stats(t: list[float]) -> dict[str, float]:
+    a = np.asarray(t)
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(a.max()),
+        "n": len(t),
+    }
+
+
+def main(config: TimingConfig | None = None) -> Path:
+    """Time every check; returns the results folder."""
+    from tqdm import tqdm
+
+    cfg = config or TimingConfig()
+    rcis = _load_rcis(cfg.set_file)
+    Rr = rcis.polytope
+    folder = cfg.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(folder / "config.json", to_dict(cfg))
+    rng = np.random.default_rng(cfg.seed)
+    xs = Rr.sample(rng, cfg.samples)
+    us = CSTR_SPEC.U.sample(rng, cfg.samples)
+    xu = Rr.sample(rng, cfg.updates)
+    uu = CSTR_SPEC.U.sample(rng, cfg.updates * cfg.n_tuples).reshape(cfg.updates, cfg.n_tuples, -1)
+    rows: list[list[Any]] = []
+    summary: dict[str, Any] = {}
+    margins: dict[str, np.ndarray] = {}
+    bar = tqdm(total=len(KINDS) * (cfg.samples + cfg.updates), desc=STUDY, mininterval=1.0)
+    for kind, rebuild in KINDS:
+        name = f"{kind}{'-rebuilt' if rebuild else ''}"
+        check = make_check(kind, Rr, rebuild=rebuild)
+        check.check(xs[0], us[0])  # warm-up: imports, first solver set-up
+        one, m = [], []
+        for i in range(cfg.samples):
+            t0 = time.perf_counter()
+            v = check.check(xs[i], us[i])
+            one.append(time.perf_counter() - t0)
+            m.append(float(v.margin[0]))
+            rows.append([name, "check", i, one[-1]])
+            bar.update(1)
+        upd = []
+        for i in range(cfg.updates):
+            xb = np.broadcast_to(xu[i], (cfg.n_tuples, CSTR_SPEC.n_x))
+            t0 = time.perf_counter()
+            check.check(xb, uu[i])
+            upd.append(time.perf_counter() - t0)
+            rows.append([name, "update", i, upd[-1]])
+            bar.update(1)
+        margins[name] = np.asarray(m)
+        summary[name] = {"check": _stats(one), "update": _stats(upd)}
+    bar.close()
+    ref = margins["closed-form"]
+    for name in ("milp", "milp-rebuilt"):
+        diff = np.abs(margins[name] - ref)
+        tol = 1e-9  # same decisions: margins on the same side of each check's tolerance
+        summary[name]["max_abs_margin_diff_vs_closed_form"] = float(diff.max())
+        summary[name]["decisions_differ"] = int(np.sum((margins[name] >= tol) != (ref >= tol)))
+    med = {k: v["check"]["median"] for k, v in summary.items()}
+    results = {
+        "study": STUDY,
+        "config": to_dict(cfg),
+        "set_file": cfg.set_file,
+        "checks": summary,
+        "ratios": {
+            "paper_milp_over_closed_form": PAPER["seconds_per_milp"] / med["closed-form"],
+            "paper_milp_over_milp": PAPER["seconds_per_milp"] / med["milp"],
+            "milp_rebuilt_over_persistent": med["milp-rebuilt"] / med["milp"],
+        },
+        "paper": PAPER,
+        "machine": {"cores": _cores()},
+    }
+    write_csv_atomic(folder / "timing.csv", ["check", "kind", "i", "seconds"], rows)
+    write_json_atomic(folder / "results.json", results)
+    _plot(folder, summary, rows, cfg)
+    _print(results, cfg)
+    return folder
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 1
+
+
+def _plot(folder: Path, summary: dict[str, Any], rows: list[list[Any]], cfg: TimingConfig) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from plantsim.io import save_figure_atomic
+
+    names = list(summary)
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8), sharey=True)
+    for ax, what, paper, title in (
+        (axes[0], "check", PAPER["seconds_per_milp"], "one check"),
+        (axes[1], "update", PAPER["seconds_per_update"], f"one update ({cfg.n_tuples} tuples)"),
+    ):
+        data = [[r[3] for r in rows if r[0] == n and r[1] == what] for n in names]
+        ax.boxplot(data, whis=(5, 95), showfliers=True, flierprops={"ms": 2})
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=25, ha="right", fontsize=8)
+        ax.set_yscale("log")
+        ax.axhline(paper, color="C1", lw=1.2, label=f"paper MILP ({paper:g} s, Gurobi)")
+        ax.axhline(PAPER["sampling_time_seconds"], color="C3", lw=1.2, ls="--",
+                   label="sampling time 6 s")  # fmt: skip
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7, loc="center left")
+    axes[0].set_ylabel("wall time (s), box 25-75%, whiskers 5-95%")
+    fig.suptitle(f"Cost of the safety checks (paper Sec. 6.3; {cfg.preset} preset, one core)")
+    fig.tight_layout()
+    save_figure_atomic(fig, folder / "timing.png", dpi=150)
+    plt.close(fig)
+
+
+def _print(results: dict[str, Any], cfg: TimingConfig) -> None:
+    print(f"\nTiming of the safety checks ({cfg.preset}; median / p95 / max)")
+    print(f"{'check':<14}{'one check (ms)':>26}{'one update (ms)':>28}")
+    for name, v in results["checks"].items():
+        c, u = v["check"], v["update"]
+        print(
+            f"{name:<14}{1e3 * c['median']:>10.3f}{1e3 * c['p95']:>8.3f}{1e3 * c['max']:>8.2f}"
+            f"{1e3 * u['median']:>12.3f}{1e3 * u['p95']:>8.3f}{1e3 * u['max']:>8.2f}"
+        )
+    print("paper (Pyomo + Gurobi): 200 ms per MILP, ~2,000 ms per update; sampling time 6,000 ms")
+    m = results["checks"]["milp"]
+    print(
+        "MILP vs closed form: max |margin difference| "
+        f"{m['max_abs_margin_diff_vs_closed_form']:.1e}, decisions that differ: "
+        f"{m['decisions_differ']}"
+    )
+    print(f"results: {cfg.folder}", file=sys.stderr)
+
+
+def config_from_args(args: argparse.Namespace) -> TimingConfig:
+    """The preset named on the command line, with the overrides given there."""
+    cfg = load_preset(TimingConfig, "timing", args.preset)
+    changes = {k: getattr(args, k) for k in ("set_file", "out") if getattr(args, k) is not None}
+    return from_dict(TimingConfig, {**to_dict(cfg), **changes}) if changes else cfg
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``timing`` on a ``study`` sub-command's subparsers."""
+    p = subparsers.add_parser(STUDY, help="cost of each safety check and update (Sec. 6.3)")
+    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
+    p.add_argument("--set-file", help="RCIS set file (default results/sets/rcis.json)")
+    p.add_argument("--out", help="results root (default results)")
+
+    def handler(args: argparse.Namespace) -> int:
+        main(config_from_args(args))
+        return 0
+
+    p.set_defaults(func=handler)
+    return p
