@@ -18,7 +18,9 @@ Each arm starts from the same offline agent and the same initial states in ``R_r
 online, and counts the episodes that leave ``R_r`` from the plant's trajectories. The cost of
 each check is the timing study's (:mod:`studies.timing`). Outputs in
 ``<out>/online-robust/<preset>/``: ``results.json``, ``arms.csv``, ``exits.png``,
-``config.json``, ``arms/<arm>/`` (resumable state and episode rows).
+``state_trajectories.png`` / ``input_trajectories.png`` (two episodes of the offline agent from
+the same starts and disturbance draws under each check), ``config.json``, ``arms/<arm>/``
+(resumable state and episode rows).
 """
 
 from __future__ import annotations
@@ -255,8 +257,39 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
             **stats,
             "wall_seconds": time.perf_counter() - t0,
         }
+    _figures(cfg, rcis, offline, x_test[:2], lqr)
     _write(folder, cfg, arms, f_off, test_digest, t_start)
     return folder
+
+
+def _figures(cfg: OnlineRobustConfig, rcis: Any, agent: CISPPO, x0: Any, lqr: Any) -> None:
+    """Two episodes of the offline agent under uniform w from the same starts and the same
+    disturbance draws, once per check (``max_itr = 0``: the agent itself plus the backup)."""
+    from dataclasses import replace
+
+    from plantsim.fmu_plant import cstr_plant
+    from studies.plots import plot_compared_inputs, plot_compared_states
+    from studies.runner import run_closed_loop
+
+    plant, W = cstr_plant(), CSTR_SPEC.W
+    runs: dict[str, list[Any]] = {}
+    for c in [c for c in cfg.checks if c != "milp"]:
+        sup = SafetySupervisor(
+            make_check(c, rcis.polytope), agent, rcis, replace(cfg.supervisor, max_itr=0),
+            backup_controller=lqr, env_config=cfg.env,
+        )  # fmt: skip
+        runs[f"{c} check"] = [
+            run_closed_loop(plant, agent, x, cfg.episode_steps, supervisor=sup,
+                            disturbance=UniformDisturbance(W),
+                            rng=np.random.default_rng([cfg.disturbance_seed, 10_000 + j]))
+            for j, x in enumerate(x0)
+        ]  # fmt: skip
+    tag = f"offline RCIS agent under uniform w, per check ({cfg.preset})"
+    plot_compared_states(
+        runs, rcis.polytope, cfg.folder / "state_trajectories.png", "RCIS $R_r$",
+        "State trajectories, " + tag,
+    )  # fmt: skip
+    plot_compared_inputs(runs, cfg.folder / "input_trajectories.png", "Input trajectories, " + tag)
 
 
 def _write(

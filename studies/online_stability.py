@@ -423,70 +423,16 @@ def _write_figure_csv(path: Path, runs: dict[str, list[Trajectory]]) -> None:
 def _plot(
     folder: Path, runs: dict[str, list[Trajectory]], cis: Any, cfg: OnlineStabilityConfig
 ) -> None:
-    import matplotlib
+    from studies.plots import plot_compared_inputs, plot_compared_states
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from plantsim.io import save_figure_atomic
-
-    X = CSTR_SPEC.X
-    V = cis.polytope.vertices()
-    colors = {"offline": "C1", "retrained": "C0"}
-    styles = ["-", "--", ":", "-."]
-    fig, ax = plt.subplots(figsize=(6.4, 5.0))
-    ax.fill(V[:, 1], V[:, 0], color="0.85", label="CIS R", zorder=0)
-    ax.plot(*np.r_[V, V[:1]][:, ::-1].T, color="0.4", lw=1.0, zorder=1)
-    for name, trajs in runs.items():
-        for j, tr in enumerate(trajs):
-            ls = styles[j % len(styles)]
-            ax.plot(tr.x[:, 1], tr.x[:, 0], ls, color=colors[name], lw=1.2,
-                    label=f"{name} agent, episode {j + 1}")  # fmt: skip
-            marks = list(range(min(10, tr.steps))) + [tr.steps]
-            ax.plot(tr.x[marks, 1], tr.x[marks, 0], "o", ms=3, color=colors[name])
-            for k in (0, tr.steps):
-                ax.annotate(str(k), (tr.x[k, 1], tr.x[k, 0]), fontsize=7,
-                            xytext=(3, 3), textcoords="offset points")  # fmt: skip
-            iv = np.flatnonzero(tr.intervened)
-            if iv.size:
-                first = name == "offline" and j == 0
-                ax.plot(tr.x[iv, 1], tr.x[iv, 0], "x", color="C3", ms=6, mew=1.5,
-                        label="backup stepped in" if first else None)  # fmt: skip
-    ax.set_xlim(X.lo[1], X.hi[1])
-    ax.set_ylim(X.lo[0], X.hi[0])
-    ax.set_xlabel("$T$ (K)")
-    ax.set_ylabel("$c_A$ (mol/L)")
-    ax.set_title(f"State trajectories, offline vs retrained agent (paper Fig. 6; {cfg.preset})")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    save_figure_atomic(fig, folder / "state_trajectories.png", dpi=150)
-    plt.close(fig)
-
-    n = len(next(iter(runs.values())))
-    fig, axes = plt.subplots(n, 1, figsize=(6.4, 2.4 * n), sharex=True, squeeze=False)
-    U = CSTR_SPEC.U
-    for j in range(n):
-        ax = axes[j, 0]
-        for name, trajs in runs.items():
-            tr = trajs[j]
-            k = np.arange(tr.steps)
-            ax.step(k, tr.u_applied[:, 0], where="post", color=colors[name], lw=1.0,
-                    label=f"{name} agent")  # fmt: skip
-            iv = np.flatnonzero(tr.intervened)
-            if iv.size:
-                ax.plot(iv, tr.u_applied[iv, 0], "x", color="C3", ms=5,
-                        label="backup stepped in" if name == "offline" else None)  # fmt: skip
-        ax.set_ylim(U.lo[0] - 1, U.hi[0] + 1)
-        ax.set_ylabel("$T_c$ (K)")
-        ax.set_title(f"episode {j + 1}", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7)
-    axes[-1, 0].set_xlabel("time step k (dt = 0.1 min)")
-    fig.suptitle(f"Input trajectories, offline vs retrained agent (paper Fig. 7; {cfg.preset})")
-    fig.tight_layout()
-    save_figure_atomic(fig, folder / "input_trajectories.png", dpi=150)
-    plt.close(fig)
+    labels = {"offline": "offline agent", "retrained": "retrained agent"}
+    runs = {labels[k]: v for k, v in runs.items()}
+    tag = f"offline vs retrained agent (paper Fig. %d; {cfg.preset})"
+    plot_compared_states(
+        runs, cis.polytope, folder / "state_trajectories.png", "CIS R",
+        "State trajectories, " + tag % 6,
+    )  # fmt: skip
+    plot_compared_inputs(runs, folder / "input_trajectories.png", "Input trajectories, " + tag % 7)
 
 
 def _print(results: dict[str, Any], cfg: OnlineStabilityConfig) -> None:

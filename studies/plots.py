@@ -12,6 +12,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+from typing import Any  # noqa: E402
+
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import ArrayLike  # noqa: E402
@@ -20,7 +22,16 @@ from plantsim.io import save_figure_atomic  # noqa: E402
 from plantsim.spec import Box  # noqa: E402
 from studies.runner import Trajectory  # noqa: E402
 
-__all__ = ["plot_state_space", "plot_time_series"]
+__all__ = [
+    "plot_compared_inputs",
+    "plot_compared_states",
+    "plot_state_space",
+    "plot_time_series",
+]
+
+# one color per compared agent or arm, the same in every study's figures
+_COMPARE_COLORS = ("C1", "C0", "C2", "C4")
+_STYLES = ("-", "--", ":", "-.")
 
 _DPI = 150
 
@@ -116,6 +127,93 @@ def plot_time_series(
     axes[0].legend(fontsize=8, ncol=3, loc="best")
     for ax in axes:
         ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = save_figure_atomic(fig, path, dpi=_DPI)
+    plt.close(fig)
+    return out
+
+
+def plot_compared_states(
+    runs: dict[str, Sequence[Trajectory]],
+    region: Any,
+    path: str | Path,
+    region_label: str,
+    title: str,
+) -> Path:
+    """Episodes of several agents (or arms) from the same starts over a safe set, in the (T, c_A)
+    plane (paper Figs. 6, 9): markers at k = 0..9 and at the last step, red × where the
+    supervisor intervened.
+
+    Args:
+        runs: label -> the episodes (episode ``j`` of every label starts from the same state).
+        region: the safe set (a polytope with ``vertices()``), drawn filled.
+        path: the PNG to write.
+        region_label: legend text of the set (e.g. ``"CIS R"``).
+        title: figure title (name the paper's figure in it).
+    """
+    first = next(iter(runs.values()))[0]
+    X = first.spec.X
+    V = np.asarray(region.vertices())
+    fig, ax = plt.subplots(figsize=(6.4, 5.0))
+    ax.fill(V[:, 1], V[:, 0], color="0.85", label=region_label, zorder=0)
+    ax.plot(*np.r_[V, V[:1]][:, ::-1].T, color="0.4", lw=1.0, zorder=1)
+    marked = False
+    for c, (name, trajs) in enumerate(runs.items()):
+        color = _COMPARE_COLORS[c % len(_COMPARE_COLORS)]
+        for j, tr in enumerate(trajs):
+            ax.plot(tr.x[:, 1], tr.x[:, 0], _STYLES[j % len(_STYLES)], color=color, lw=1.2,
+                    label=f"{name}, episode {j + 1}")  # fmt: skip
+            marks = list(range(min(10, tr.steps))) + [tr.steps]
+            ax.plot(tr.x[marks, 1], tr.x[marks, 0], "o", ms=3, color=color)
+            for k in (0, tr.steps):
+                ax.annotate(str(k), (tr.x[k, 1], tr.x[k, 0]), fontsize=7,
+                            xytext=(3, 3), textcoords="offset points")  # fmt: skip
+            iv = np.flatnonzero(tr.intervened)
+            if iv.size:
+                ax.plot(tr.x[iv, 1], tr.x[iv, 0], "x", color="C3", ms=6, mew=1.5,
+                        label=None if marked else "supervisor intervened")  # fmt: skip
+                marked = True
+    ax.set_xlim(X.lo[1], X.hi[1])
+    ax.set_ylim(X.lo[0], X.hi[0])
+    ax.set_xlabel(_label(first.spec.state_names[1], first.spec.state_units[1]))
+    ax.set_ylabel(_label(first.spec.state_names[0], first.spec.state_units[0]))
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    out = save_figure_atomic(fig, path, dpi=_DPI)
+    plt.close(fig)
+    return out
+
+
+def plot_compared_inputs(
+    runs: dict[str, Sequence[Trajectory]], path: str | Path, title: str
+) -> Path:
+    """The applied input of the same episodes, one panel per episode (paper Fig. 7)."""
+    n = len(next(iter(runs.values())))
+    first = next(iter(runs.values()))[0]
+    U = first.spec.U
+    fig, axes = plt.subplots(n, 1, figsize=(6.4, 2.4 * n), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        marked = False
+        for c, (name, trajs) in enumerate(runs.items()):
+            tr = trajs[j]
+            color = _COMPARE_COLORS[c % len(_COMPARE_COLORS)]
+            ax.step(np.arange(tr.steps), tr.u_applied[:, 0], where="post", color=color, lw=1.0,
+                    label=name)  # fmt: skip
+            iv = np.flatnonzero(tr.intervened)
+            if iv.size:
+                ax.plot(iv, tr.u_applied[iv, 0], "x", color="C3", ms=5,
+                        label=None if marked else "supervisor intervened")  # fmt: skip
+                marked = True
+        ax.set_ylim(U.lo[0] - 1, U.hi[0] + 1)
+        ax.set_ylabel(_label(first.spec.input_names[0], first.spec.input_units[0]))
+        ax.set_title(f"episode {j + 1}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1, 0].set_xlabel(f"time step k (dt = {first.spec.dt:g} min)")
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     out = save_figure_atomic(fig, path, dpi=_DPI)
     plt.close(fig)

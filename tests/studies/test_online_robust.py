@@ -66,7 +66,7 @@ def test_worst_case_arms_stay_in_the_rcis(setup: dict, tmp_path: Path) -> None:
     }  # fmt: skip
     for name in ("sound-uniform", "sound-adversarial"):
         assert arms[name]["episodes_left_R_r"] == 0 and arms[name]["steps_outside_R_r"] == 0
-    for name in ("arms.csv", "exits.png", "config.json"):
+    for name in ("arms.csv", "exits.png", "config.json", "state_trajectories.png"):
         assert (folder / name).exists()
 
 
