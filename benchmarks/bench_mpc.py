@@ -1,0 +1,118 @@
+"""Time per ``act`` of the economic MPC (controllers/mpc.py) for horizons N = 10, 20, 40.
+
+    python benchmarks/bench_mpc.py [--quick] [--set-file results/sets/cis.json] [--shooting]
+
+Workload: closed-loop episodes on the CSTR FMU from the corners of the CIS polytope (pulled 5%
+towards its centre) and random states in it, ``steps`` steps each, with the paper's economic
+objective; only ``EconomicMPC.act`` is timed (IPOPT solve, CVODES verification of the first
+input, bookkeeping), not the plant. Without ``--set-file`` a small certified CIS is computed first
+(64×64 cells, about 2 s; its economic optimum is the paper's ``x_s = [0.4129, 355.0]``).
+
+Per horizon it prints: the median and 95th percentile of ms per act, the first (cold-started)
+act of each episode separately, IPOPT iterations (median warm / cold), how many acts fell back
+(shifted plan, backup), the mean L_e per episode (Σ 100 (1 - c_A) V, paper Sec. 6.4) and the
+mean distance of the final state from the economic optimum over the set (scaled). With
+``--shooting`` it also times the multiple-shooting transcription (CVODES inside IPOPT; ~40x
+slower, so over fewer steps). It prints; it asserts nothing (timings on shared machines are
+noisy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from controllers.mpc import EconomicMPC, MPCConfig
+from plantsim.economics import cstr_economic_steady_state
+from plantsim.fmu_plant import cstr_plant
+from plantsim.invariance import (
+    CISConfig,
+    CSTREnclosureModel,
+    FitConfig,
+    compute_invariant_set,
+    load_invariant_set,
+)
+from plantsim.model import cstr_model
+from studies.runner import run_closed_loop
+
+
+def starts(R: Any, n_random: int, seed: int = 0) -> np.ndarray:
+    """Corners of ``R`` pulled 5% towards its Chebyshev centre, plus uniform random states."""
+    c, _ = R.chebyshev_center()
+    corners = c + 0.95 * (R.vertices() - c)
+    return np.vstack([corners, R.sample(np.random.default_rng(seed), n_random)])
+
+
+def run(mpc: EconomicMPC, x0s: np.ndarray, steps: int, x_s: np.ndarray) -> dict[str, Any]:
+    plant = cstr_plant()
+    le, dist = [], []
+    for x0 in x0s:
+        mpc.reset()
+        tr = run_closed_loop(plant, mpc, x0, steps)
+        le.append(float(np.sum(100.0 * (1.0 - tr.x[1:, 0]) * 100.0)))
+        dist.append(float(np.max(np.abs(tr.x[-1] - x_s) / plant.spec.X.width)))
+    recs = mpc.records
+    warm = np.array([r.act_time for r in recs if r.warm]) * 1e3
+    cold = np.array([r.act_time for r in recs if not r.warm]) * 1e3
+    every = np.array([r.act_time for r in recs]) * 1e3
+    return {
+        "acts": len(recs),
+        "median": float(np.median(every)),
+        "p95": float(np.percentile(every, 95)),
+        "warm_median": float(np.median(warm)) if len(warm) else float("nan"),
+        "cold_median": float(np.median(cold)) if len(cold) else float("nan"),
+        "it_warm": float(np.median([r.iterations for r in recs if r.warm] or [np.nan])),
+        "it_cold": float(np.median([r.iterations for r in recs if not r.warm] or [np.nan])),
+        "fallbacks": sum(r.source != "mpc" for r in recs),
+        "L_e": float(np.mean(le)),
+        "dist": float(np.mean(dist)),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer episodes and steps (a smoke run)")
+    ap.add_argument(
+        "--set-file", default=None, help="a CIS/RCIS file (default: compute a small CIS)"
+    )
+    ap.add_argument("--shooting", action="store_true", help="also time multiple shooting")
+    args = ap.parse_args(argv)
+    if args.set_file:
+        R = load_invariant_set(args.set_file).polytope
+        where = args.set_file
+    else:
+        t0 = time.perf_counter()
+        cfg = CISConfig(n_cells=(64, 64), n_inputs=(31,), substeps=4, outer=False)
+        R = compute_invariant_set(CSTREnclosureModel(), cfg, FitConfig(n_directions=16)).polytope
+        where = f"computed 64x64 CIS ({time.perf_counter() - t0:.1f} s)"
+    x_s = cstr_economic_steady_state(R).x
+    n_random, steps = (1, 20) if args.quick else (4, 50)
+    x0s = starts(R, n_random)
+    model = cstr_model()
+    print(f"economic MPC, set: {where}; {len(x0s)} episodes x {steps} steps; x_s = {x_s.round(4)}")
+    header = (
+        f"  {'transcription':<13} {'N':>3} {'ms/act':>7} {'p95':>6} {'warm':>6} {'cold':>6} "
+        f"{'it w/c':>7} {'fallb':>5} {'L_e/episode':>11} {'|x_K - x_s|':>11}"
+    )
+    print(header)
+    cases = [("collocation", n, steps) for n in (10, 20, 40)]
+    if args.shooting:
+        cases += [("shooting", n, 5 if args.quick else 10) for n in (10, 20)]
+    for transcription, N, k in cases:
+        mpc = EconomicMPC(model, R, MPCConfig(horizon=N, transcription=transcription))
+        r = run(mpc, x0s[: 2 if transcription == "shooting" else None], k, x_s)
+        print(
+            f"  {transcription:<13} {N:>3} {r['median']:>7.1f} {r['p95']:>6.1f} "
+            f"{r['warm_median']:>6.1f} {r['cold_median']:>6.1f} "
+            f"{r['it_warm']:>3.0f}/{r['it_cold']:<3.0f} {r['fallbacks']:>5d} {r['L_e']:>11.0f} "
+            f"{r['dist']:>11.1e}"
+        )
+    print("  (ms per act: median over all acts; warm/cold: warm-started acts / first acts)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
