@@ -7,6 +7,7 @@
     plantsim study online-stability [--preset quick|default|paper] [--agent PATH] [...]
     plantsim study online-robust [--preset quick|default|paper] [--agent PATH] [...]
     plantsim study timing [--preset quick|default|paper]
+    plantsim study objectives [--preset quick|default|paper] [--no-mpc]
     plantsim --help
 
 Each study module registers its own sub-command; unknown arguments are an error naming them.
@@ -59,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     from studies import (
+        objectives,
         offline_training,
         online_robust,
         online_stability,
@@ -75,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     online_stability.add_cli(studies)
     online_robust.add_cli(studies)
     timing.add_cli(studies)
+    objectives.add_cli(studies)
     return parser
 
 

@@ -221,6 +221,7 @@ def run_online(
     chunk: int,
     disturbance: Callable[[int], tuple[Any, np.random.Generator | None]] | None = None,
     desc: str = STUDY,
+    row_extra: Callable[[Trajectory], dict[str, Any]] | None = None,
 ) -> tuple[CISPPO, list[dict[str, Any]], dict[str, Any]]:
     """Online episodes (one per row of ``x0``) in resumable chunks, one agent learning throughout.
 
@@ -235,6 +236,7 @@ def run_online(
         chunk: episodes between two saved states.
         disturbance: ``e -> (disturbance, rng)`` for episode ``e`` (``None``: nominal).
         desc: progress-bar label.
+        row_extra: more columns of an episode's row, computed from its trajectory.
 
     Returns:
         The final agent, one row per episode and the supervisor's counters.
@@ -285,7 +287,10 @@ def run_online(
             traj = run_closed_loop(
                 plant, agent, x0[e], episode_steps, supervisor=sup, disturbance=dist, rng=rng
             )
-            chunk_rows.append(_episode_row(e, traj, region))
+            row = _episode_row(e, traj, region)
+            if row_extra is not None:
+                row.update(row_extra(traj))
+            chunk_rows.append(row)
             bar.update(1)
         agent.save(state / f"agent-{c:04d}")
         write_json_atomic(

@@ -139,6 +139,9 @@ def plot_compared_states(
     path: str | Path,
     region_label: str,
     title: str,
+    *,
+    T_band: tuple[float, float] | None = None,
+    point: tuple[ArrayLike, str] | None = None,
 ) -> Path:
     """Episodes of several agents (or arms) from the same starts over a safe set, in the (T, c_A)
     plane (paper Figs. 6, 9): markers at k = 0..9 and at the last step, red × where the
@@ -150,6 +153,8 @@ def plot_compared_states(
         path: the PNG to write.
         region_label: legend text of the set (e.g. ``"CIS R"``).
         title: figure title (name the paper's figure in it).
+        T_band: a temperature zone drawn as a band (e.g. the paper's 348-352 K).
+        point: a state ``(c_A, T)`` and its label (e.g. the economic optimum over R).
     """
     first = next(iter(runs.values()))[0]
     X = first.spec.X
@@ -157,6 +162,11 @@ def plot_compared_states(
     fig, ax = plt.subplots(figsize=(6.4, 5.0))
     ax.fill(V[:, 1], V[:, 0], color="0.85", label=region_label, zorder=0)
     ax.plot(*np.r_[V, V[:1]][:, ::-1].T, color="0.4", lw=1.0, zorder=1)
+    if T_band is not None:
+        ax.axvspan(*T_band, color="C2", alpha=0.12, label=f"zone {T_band[0]:g}-{T_band[1]:g} K")
+    if point is not None:
+        xp = np.asarray(point[0], dtype=np.float64)
+        ax.plot(xp[1], xp[0], "*", color="k", ms=11, label=point[1], zorder=5)
     marked = False
     for c, (name, trajs) in enumerate(runs.items()):
         color = _COMPARE_COLORS[c % len(_COMPARE_COLORS)]

@@ -1,0 +1,494 @@
+"""Control objectives (paper Sec. 3.3, 6.4, Table 4, Fig. 9) and an economic MPC baseline.
+
+Agents are trained offline on the RCIS ``R_r`` (initial states, reward, reset: the robust offline
+setup) with ``r1`` replaced by an objective of :mod:`plantsim.objectives` — by default the
+paper's three: ``regular`` (eq. 28's constant), ``economic`` (``l_e = 100 (1 - c_A) V``) and
+``economic-zone`` (``l_e + l_z``, zone 348-352 K). Each then runs online under the robust Safety
+Supervisor (closed-form worst-case check, which takes the paper's MILP's decisions — tested) from
+the same ``episodes`` initial states in ``R_r`` with the same uniform disturbance sequences
+(paired), learning online with its own objective. The economic MPC
+(:class:`controllers.mpc.EconomicMPC`) runs on the same episodes, alone (nominal constraints, as
+an engineer would first write it) and under the same supervisor (``max_itr = 0``).
+
+Per episode ``L_e = Σ_{k=1}^{200} 100 (1 - c_A,k) V`` (paper Sec. 6.4). Reported in
+``results.json``: episodes leaving ``R_r`` per controller (paper: 0), mean/std of ``L_e`` beside
+Table 4, the paired comparison (in how many episodes each agent beats ``regular``), steps outside
+the zone, the steady-state neighbourhood each settles in (mean of the last 50 states) against the
+economic optimum over ``R_r``, time per step (median, p95). The ``r2`` of each objective is
+checked over ``R_r`` (``min r1 > r2``, paper Sec. 3.3) and, where the paper's ``-1,000`` leaves
+less than 500 of slack, lowered as :func:`plantsim.objectives.suggest_r2` says — recorded.
+Figures: ``fig9_states.png`` (economic vs economic-zone from one state, zone band, optimum),
+``inputs.png``, ``le_per_episode.png``. CSVs: ``episodes.csv``, ``trajectories_fig9.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.ppo import CISPPO, PPOConfig
+from controllers.supervisor import SafetySupervisor, SupervisorConfig
+from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.cstr import CSTR_SPEC, CSTRParameters
+from plantsim.disturbance import UniformDisturbance
+from plantsim.envs import EnvConfig
+from plantsim.io import write_csv_atomic, write_json_atomic
+from plantsim.objectives import ObjectiveConfig, check_objective, suggest_r2
+from studies.offline_training import PRESETS, check_study_basics, load_preset
+from studies.online_robust import _load_rcis, make_check
+from studies.online_stability import run_online
+from studies.runner import Trajectory, run_closed_loop
+from studies.sweep import LocalBackend, Task, run_sweep
+
+__all__ = ["ObjectivesConfig", "PAPER_TABLE_4", "add_cli", "main", "train_objective_agent"]
+
+STUDY = "objectives"
+PAPER_TABLE_4 = {"regular": 964_148, "economic": 985_552, "economic-zone": 996_982}
+"""Paper Table 4: mean L_e over 500 online episodes (RCIS agents, MILP supervisor)."""
+PAPER_FIG_9 = {"economic": 998_595, "economic-zone": 1_006_057}
+"""Paper Sec. 6.4: L_e of the two agents of Fig. 9 from one initial state."""
+ZONE_K = (348.0, 352.0)
+_R2_SLACK = 500.0
+
+
+def _default_agents() -> tuple[ObjectiveConfig, ...]:
+    return (
+        ObjectiveConfig("regular"),
+        ObjectiveConfig("economic"),
+        ObjectiveConfig("economic-zone"),
+    )
+
+
+@dataclass(frozen=True)
+class ObjectivesConfig:
+    """The objectives study; presets in ``studies/presets/objectives/``."""
+
+    preset: str = "default"
+    """Name of the result folder ``<out>/objectives/<preset>``."""
+    agents: tuple[ObjectiveConfig, ...] = field(default_factory=_default_agents)
+    """One agent per objective (names must differ); ``set-point`` and ``zone`` work too."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """Offline training of every agent (paper: 10,000 episodes); one seed for all (paired)."""
+    episodes: int = 500
+    """Online episodes per controller (paper: 500)."""
+    episode_steps: int = 200
+    """Steps per episode (paper: 200)."""
+    seed: int = 1
+    """Seed of the online initial states (uniform in R_r)."""
+    disturbance_seed: int = 7
+    """Seed of the uniform disturbance sequences (episode ``e`` uses ``[seed, e]``)."""
+    check: str = "closed-form"
+    """The supervisor's worst-case check (see :mod:`studies.online_robust`)."""
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    """Algorithm 2 and its online update."""
+    mpc: bool = True
+    """Also run the economic MPC on the same episodes (alone and under the supervisor)."""
+    mpc_horizon: int = 10
+    """MPC horizon (sampling periods); 10, 20 and 40 gave the same plans here (bench_mpc.py)."""
+    set_file: str = "results/sets/rcis.json"
+    """The RCIS set file."""
+    chunk: int = 100
+    """Online episodes between two saved states."""
+    out: str = "results"
+    """Results root."""
+    workers: int = 0
+    """Parallel training processes; 0 = one per core."""
+
+    def __post_init__(self) -> None:
+        check_study_basics(self.preset, 1, self.seed, self.workers)
+        names = [a.name for a in self.agents]
+        if not names or len(set(names)) != len(names):
+            raise ConfigError(f"ObjectivesConfig.agents must be distinct objectives, got {names}")
+        for name in ("episodes", "episode_steps", "chunk", "mpc_horizon"):
+            if getattr(self, name) < 1:
+                raise ConfigError(
+                    f"ObjectivesConfig.{name} must be >= 1, got {getattr(self, name)}"
+                )
+        if self.ppo.episode_steps != self.episode_steps:
+            raise ConfigError(
+                f"episode_steps must agree: study {self.episode_steps}, ppo "
+                f"{self.ppo.episode_steps}"
+            )
+
+    @property
+    def folder(self) -> Path:
+        """Where this study's results go."""
+        return Path(self.out) / STUDY / self.preset
+
+
+def _le(traj: Trajectory) -> float:
+    """Paper Sec. 6.4: ``L_e = Σ_{k=1}^{K} 100 (1 - c_A,k) V`` over the episode."""
+    V = CSTRParameters().V
+    return float(np.sum(100.0 * (1.0 - traj.x[1:, 0]) * V))
+
+
+def _row_extra(traj: Trajectory) -> dict[str, Any]:
+    T = traj.x[1:, 1]
+    tail = traj.x[-50:]
+    return {
+        "L_e": _le(traj),
+        "steps_outside_zone": int(np.sum((T < ZONE_K[0]) | (T > ZONE_K[1]))),
+        "cA_settled": float(tail[:, 0].mean()),
+        "T_settled": float(tail[:, 1].mean()),
+    }
+
+
+def _env_for(obj: ObjectiveConfig, Rr: Any, episode_steps: int) -> tuple[EnvConfig, dict]:
+    """The objective's env on R_r, with ``r2`` lowered only where ``min r1 > r2`` is tight."""
+    r1 = obj.build(CSTR_SPEC)
+    base = EnvConfig(episode_steps=episode_steps)
+    chk = check_objective(r1, Rr, CSTR_SPEC, base.r2, raise_on_failure=False)
+    slack = float(chk.min_r1 - base.r2)
+    r2 = base.r2
+    if slack < _R2_SLACK:
+        r2 = float(suggest_r2(r1, Rr, CSTR_SPEC, r2=base.r2, margin=_R2_SLACK))
+    # EnvConfig's own check compares its constant r1 with r2: keep it above the new r2
+    env = replace(base, r2=r2, r1=max(base.r1, r2 + 1.0))
+    return env, {"min_r1": float(chk.min_r1), "paper_r2": base.r2, "r2": r2, "slack": slack}
+
+
+def train_objective_agent(args: dict[str, Any], progress: Any) -> dict[str, Any]:
+    """One agent with one objective on R_r (a :mod:`studies.sweep` task)."""
+    from plantsim.envs import CISVecEnv
+    from plantsim.fmu_plant import cstr_batch
+    from plantsim.invariance import load_set
+
+    ppo = from_dict(PPOConfig, args["ppo"])
+    env = from_dict(EnvConfig, args["env"])
+    obj = from_dict(ObjectiveConfig, args["objective"])
+    rcis = load_set(args["set_file"], CSTR_SPEC, robust=True)
+    if hashlib.sha256(Path(args["set_file"]).read_bytes()).hexdigest() != args["set_digest"]:
+        raise ConfigError(f"set file {args['set_file']} changed since the sweep was planned")
+    venv = CISVecEnv(cstr_batch(ppo.n_envs), rcis.polytope, env, reward_in=obj.build(CSTR_SPEC))
+    agent = CISPPO(venv, CSTR_SPEC, ppo)
+    t0 = time.perf_counter()
+    agent.train(ppo.episodes, on_episodes=progress)
+    agent.save(args["agent_dir"])
+    scores = np.asarray(agent.episode_scores)
+    return {
+        "seconds_train": time.perf_counter() - t0,
+        "final_mean_score_100": float(scores[-100:].mean()),
+        "policy_digest": agent.parameters_digest(),
+    }
+
+
+class _Fixed:
+    """A controller as an agent that never learns (the supervisor's ``max_itr = 0`` path)."""
+
+    def __init__(self, controller: Any) -> None:
+        self.c = controller
+
+    def act(self, x: Any) -> Any:
+        return self.c.act(x)
+
+    def sample(self, x: Any, n: int, rng: Any) -> Any:
+        raise RuntimeError("a fixed controller has no stochastic policy (use max_itr = 0)")
+
+    def online_update(self, *a: Any, **k: Any) -> dict[str, float]:
+        raise RuntimeError("a fixed controller is not updated (use max_itr = 0)")
+
+
+def main(config: ObjectivesConfig | None = None) -> Path:
+    """Train (or reuse) the agents, run every controller online, write tables and figures."""
+    from controllers.lqr import LQRController
+    from controllers.mpc import EconomicMPC, MPCConfig
+    from plantsim.economics import cstr_economic_steady_state
+    from plantsim.fmu_plant import cstr_plant
+    from plantsim.model import cstr_model
+
+    cfg = config or ObjectivesConfig()
+    t_start = time.perf_counter()
+    rcis = _load_rcis(cfg.set_file)
+    Rr = rcis.polytope
+    folder = cfg.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(folder / "config.json", to_dict(cfg))
+    digest = hashlib.sha256(Path(cfg.set_file).read_bytes()).hexdigest()
+    envs = {a.name: _env_for(a, Rr, cfg.episode_steps) for a in cfg.agents}
+    tasks = [
+        Task(
+            key=f"agent-{a.name}",
+            fn="studies.objectives:train_objective_agent",
+            args={
+                "ppo": to_dict(cfg.ppo),
+                "env": to_dict(envs[a.name][0]),
+                "objective": to_dict(a),
+                "set_file": str(cfg.set_file),
+                "set_digest": digest,
+                "agent_dir": str(folder / "runs" / f"agent-{a.name}"),
+            },
+            units=cfg.ppo.episodes,
+        )
+        for a in cfg.agents
+    ]
+    trained = run_sweep(tasks, folder, LocalBackend(cfg.workers or None), desc=f"{STUDY} training")
+    x0 = np.asarray(Rr.sample(np.random.default_rng(cfg.seed), cfg.episodes), dtype=np.float64)
+    W = CSTR_SPEC.W
+
+    def dist(e: int) -> tuple[Any, np.random.Generator]:
+        return UniformDisturbance(W), np.random.default_rng([cfg.disturbance_seed, e])
+
+    model = cstr_model()
+    lqr = LQRController(model)
+    check = make_check(cfg.check, Rr)
+    controllers: dict[str, Any] = {}
+    for a in cfg.agents:
+        env, r2 = envs[a.name]
+        agent_dir = folder / "runs" / f"agent-{a.name}"
+        offline = CISPPO.load(agent_dir, CSTR_SPEC)
+
+        def make(agent: CISPPO, a: ObjectiveConfig = a, env: EnvConfig = env) -> SafetySupervisor:
+            return SafetySupervisor(
+                check, agent, rcis, cfg.supervisor, backup_controller=lqr, env_config=env,
+                reward_in=a.build(CSTR_SPEC),
+            )  # fmt: skip
+
+        t0 = time.perf_counter()
+        _, rows, stats = run_online(
+            folder / "online" / a.name,
+            {"config": to_dict(cfg), "agent": offline.parameters_digest(), "objective": a.name},
+            agent_dir, make, x0, Rr, episode_steps=cfg.episode_steps, chunk=cfg.chunk,
+            disturbance=dist, desc=f"online {a.name}", row_extra=_row_extra,
+        )  # fmt: skip
+        controllers[a.name] = {
+            "kind": "rl",
+            "r2": r2,
+            "training": trained.results[f"agent-{a.name}"],
+            "rows": rows,
+            "stats": stats,
+            "wall_seconds": time.perf_counter() - t0,
+        }
+    if cfg.mpc:
+        controllers.update(_run_mpc(cfg, rcis, x0, dist, lqr, check, model))
+    opt = cstr_economic_steady_state(Rr)
+    _write(folder, cfg, controllers, opt, x0, dist, rcis, t_start)
+    _ = (EconomicMPC, MPCConfig, cstr_plant)  # imported above for the MPC arms
+    return folder
+
+
+def _run_mpc(
+    cfg: ObjectivesConfig, rcis: Any, x0: Any, dist: Any, lqr: Any, check: Any, model: Any
+) -> dict[str, Any]:
+    """The economic MPC on the same episodes: alone, and under the supervisor (no learning)."""
+    from tqdm import tqdm
+
+    from controllers.mpc import EconomicMPC, MPCConfig
+    from plantsim.fmu_plant import cstr_plant
+    from studies.online_stability import _episode_row
+
+    out: dict[str, Any] = {}
+    plant = cstr_plant()
+    for name, supervised in (("mpc", False), ("mpc+supervisor", True)):
+        mpc = EconomicMPC(model, rcis.polytope, MPCConfig(horizon=cfg.mpc_horizon), backup=rcis)
+        sup = None
+        if supervised:
+            sup = SafetySupervisor(
+                check, _Fixed(mpc), rcis, replace(cfg.supervisor, max_itr=0),
+                backup_controller=lqr,
+            )  # fmt: skip
+        rows, times = [], []
+        t0 = time.perf_counter()
+        for e in tqdm(range(len(x0)), desc=name, unit="ep", mininterval=1.0):
+            mpc.reset()
+            d, rng = dist(e)
+            n0 = len(mpc.records)
+            traj = run_closed_loop(plant, mpc, x0[e], cfg.episode_steps, supervisor=sup,
+                                   disturbance=d, rng=rng)  # fmt: skip
+            row = _episode_row(e, traj, rcis.polytope) if sup else _plain_row(e, traj, rcis)
+            row.update(_row_extra(traj))
+            rows.append(row)
+            times.extend(r.act_time for r in mpc.records[n0:])
+        out[name] = {
+            "kind": "mpc",
+            "rows": rows,
+            "stats": mpc.stats(),
+            "seconds_per_step": {
+                "median": float(np.median(times)),
+                "p95": float(np.percentile(times, 95)),
+            },
+            "wall_seconds": time.perf_counter() - t0,
+        }
+    return out
+
+
+def _plain_row(e: int, traj: Trajectory, rcis: Any) -> dict[str, Any]:
+    outside = ~np.asarray(rcis.polytope.contains(traj.x), dtype=bool)
+    return {"episode": e, "left_R": int(outside.any()), "steps_outside_R": int(outside.sum())}
+
+
+def _write(
+    folder: Path,
+    cfg: ObjectivesConfig,
+    controllers: dict[str, Any],
+    opt: Any,
+    x0: Any,
+    dist: Any,
+    rcis: Any,
+    t_start: float,
+) -> None:
+    table: dict[str, Any] = {}
+    le = {k: np.array([r["L_e"] for r in c["rows"]]) for k, c in controllers.items()}
+    for k, c in controllers.items():
+        rows = c["rows"]
+        settled = np.array([[r["cA_settled"], r["T_settled"]] for r in rows])
+        entry = {
+            "episodes": len(rows),
+            "episodes_left_R_r": int(sum(int(r["left_R"]) for r in rows)),
+            "L_e_mean": float(le[k].mean()),
+            "L_e_std": float(le[k].std()),
+            "steps_outside_zone_mean": float(np.mean([r["steps_outside_zone"] for r in rows])),
+            "settled_mean": settled.mean(axis=0).tolist(),
+            "settled_std": settled.std(axis=0).tolist(),
+            "paper_L_e_mean": PAPER_TABLE_4.get(k),
+            "wall_seconds": c["wall_seconds"],
+        }
+        if "regular" in le and k != "regular":
+            entry["episodes_beating_regular"] = int(np.sum(le[k] > le["regular"]))
+        if c["kind"] == "rl":
+            entry.update({"r2": c["r2"], "supervisor": c["stats"], "training": c["training"]})
+            entry["seconds_per_step"] = {"mean_safe": c["stats"]["mean_seconds_safe_step"]}
+        else:
+            entry.update({"mpc": c["stats"], "seconds_per_step": c["seconds_per_step"]})
+        table[k] = entry
+    cols = ["controller", "episode", "left_R", "L_e", "steps_outside_zone", "cA_settled",
+            "T_settled"]  # fmt: skip
+    write_csv_atomic(
+        folder / "episodes.csv",
+        cols,
+        [[k] + [r[c] for c in cols[1:]] for k, c_ in controllers.items() for r in c_["rows"]],
+    )
+    fig9 = _fig9(folder, cfg, controllers, x0, dist, rcis, opt)
+    results = {
+        "study": STUDY,
+        "config": to_dict(cfg),
+        "set_file": cfg.set_file,
+        "set_sha256": hashlib.sha256(Path(cfg.set_file).read_bytes()).hexdigest(),
+        "economic_optimum_over_R_r": {"x": opt.x.tolist(), "u": opt.u.tolist()},
+        "controllers": table,
+        "fig9": fig9,
+        "paper": {
+            "table_4": PAPER_TABLE_4,
+            "fig_9": PAPER_FIG_9,
+            "x_s": [0.41, 354.98],
+            "u_s": 298.68,
+        },  # fmt: skip
+        "wall_seconds_total": time.perf_counter() - t_start,
+    }
+    write_json_atomic(folder / "results.json", results)
+    _plot_le(folder, le, cfg)
+    print(f"\nControl objectives ({cfg.preset}: {cfg.episodes} episodes, uniform w, {cfg.check})")
+    print(
+        f"{'controller':<16}{'left R_r':>9}{'mean L_e':>12}{'std':>9}{'paper':>10}{'> regular':>10}"
+    )
+    for k, t in table.items():
+        paper = f"{t['paper_L_e_mean']:,}" if t["paper_L_e_mean"] else ""
+        beat = t.get("episodes_beating_regular", "")
+        print(
+            f"{k:<16}{t['episodes_left_R_r']:>9}{t['L_e_mean']:>12,.0f}{t['L_e_std']:>9,.0f}"
+            f"{paper:>10}{beat!s:>10}"
+        )
+    print(f"economic optimum over R_r: x = {np.round(opt.x, 4).tolist()}, u = {opt.u[0]:.2f}")
+    print(f"results: {cfg.folder}", file=sys.stderr)
+
+
+def _fig9(
+    folder: Path, cfg: ObjectivesConfig, controllers: dict[str, Any], x0: Any, dist: Any,
+    rcis: Any, opt: Any,
+) -> dict[str, Any]:  # fmt: skip
+    """Paper Fig. 9: the economic and economic-zone agents (as trained online) from one state."""
+    from controllers.lqr import LQRController
+    from plantsim.fmu_plant import cstr_plant
+    from plantsim.model import cstr_model
+    from studies.plots import plot_compared_inputs, plot_compared_states
+
+    names = [k for k in ("economic", "economic-zone") if k in controllers] or [
+        k for k, c in controllers.items() if c["kind"] == "rl"
+    ][:2]
+    plant, check = cstr_plant(), make_check(cfg.check, rcis.polytope)
+    lqr = LQRController(cstr_model())
+    runs: dict[str, list[Trajectory]] = {}
+    for k in names:
+        state = folder / "online" / k
+        agent_dirs = sorted(state.glob("agent-*"))
+        agent = CISPPO.load(agent_dirs[-1], CSTR_SPEC)  # the agent after its online episodes
+        sup = SafetySupervisor(check, agent, rcis, replace(cfg.supervisor, max_itr=0),
+                               backup_controller=lqr)  # fmt: skip
+        d, rng = dist(0)
+        runs[f"{k} agent"] = [run_closed_loop(plant, agent, x0[0], cfg.episode_steps,
+                                              supervisor=sup, disturbance=d, rng=rng)]  # fmt: skip
+    title = f"Economic vs economic-zone agent from one state (paper Fig. 9; {cfg.preset})"
+    plot_compared_states(
+        runs, rcis.polytope, folder / "fig9_states.png", "RCIS $R_r$", title,
+        T_band=ZONE_K, point=(opt.x, "economic optimum over $R_r$"),
+    )  # fmt: skip
+    plot_compared_inputs(runs, folder / "inputs.png", title.replace("from one state", "inputs"))
+    rows = [[k, j, *map(float, tr.x[j]), float(tr.u_applied[min(j, tr.steps - 1), 0])]
+            for k, trs in runs.items() for tr in trs for j in range(tr.steps + 1)]  # fmt: skip
+    write_csv_atomic(folder / "trajectories_fig9.csv", ["controller", "k", "cA", "T", "Tc"], rows)
+    return {k: {"L_e": _le(trs[0]), "x0": x0[0].tolist()} for k, trs in runs.items()}
+
+
+def _plot_le(folder: Path, le: dict[str, Any], cfg: ObjectivesConfig) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from plantsim.io import save_figure_atomic
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    names = list(le)
+    ax.boxplot([le[k] for k in names], whis=(5, 95), flierprops={"ms": 2})
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=15, fontsize=8)
+    for i, k in enumerate(names, start=1):
+        if k in PAPER_TABLE_4:
+            ax.plot(i, PAPER_TABLE_4[k], "D", color="C1", ms=6,
+                    label="paper Table 4 mean" if i == 1 else None)  # fmt: skip
+        ax.plot(i, le[k].mean(), "o", color="C0", ms=5, label="our mean" if i == 1 else None)
+    ax.set_ylabel("$L_e$ per episode")
+    ax.set_title(f"Economic performance per controller (paper Table 4; {cfg.preset})", fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure_atomic(fig, folder / "le_per_episode.png", dpi=150)
+    plt.close(fig)
+
+
+def config_from_args(args: argparse.Namespace) -> ObjectivesConfig:
+    """The preset named on the command line, with the overrides given there."""
+    cfg = load_preset(ObjectivesConfig, "objectives", args.preset)
+    changes: dict[str, Any] = {}
+    for name in ("set_file", "out", "episodes", "workers"):
+        v = getattr(args, name)
+        if v is not None:
+            changes[name] = v
+    if args.no_mpc:
+        changes["mpc"] = False
+    return from_dict(ObjectivesConfig, {**to_dict(cfg), **changes}) if changes else cfg
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``objectives`` on a ``study`` sub-command's subparsers."""
+    p = subparsers.add_parser(
+        STUDY, help="economic / zone objectives, Table 4, Fig. 9, economic MPC baseline"
+    )
+    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
+    p.add_argument("--set-file", help="RCIS set file (default results/sets/rcis.json)")
+    p.add_argument("--out", help="results root (default results)")
+    p.add_argument("--episodes", type=int, help="override the preset's online episodes")
+    p.add_argument("--workers", type=int, help="parallel training processes")
+    p.add_argument("--no-mpc", action="store_true", help="skip the MPC baseline")
+
+    def handler(args: argparse.Namespace) -> int:
+        main(config_from_args(args))
+        return 0
+
+    p.set_defaults(func=handler)
+    return p
