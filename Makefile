@@ -30,6 +30,7 @@ demo: $(FMU)
 	$(VENV)/bin/plantsim study offline-training --preset quick --runs 1 --set-file results/sets/rcis.json --out results/robust
 	$(VENV)/bin/plantsim study online-robust --preset quick
 	$(VENV)/bin/plantsim study timing --preset quick
+	$(VENV)/bin/plantsim study objectives --preset quick
 
 test: $(FMU)
 	$(VPY) -m pytest

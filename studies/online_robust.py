@@ -352,8 +352,14 @@ def _plot(folder: Path, arms: dict[str, Any], cfg: OnlineRobustConfig) -> None:
                     xytext=(0, 3), textcoords="offset points", fontsize=8)  # fmt: skip
     ax.set_xticks(range(len(names)), names, rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("episodes leaving $R_r$ (%)")
+    if "nominal-uniform" in names:  # the paper's necessity experiment
+        i = names.index("nominal-uniform")
+        ax.plot(i, PAPER["left_R_r_nominal_percent"], "D", color="C1", ms=7,
+                label="paper, nominal check (0.28%)")  # fmt: skip
+        ax.legend(fontsize=8, loc="upper left")
     ax.set_title(
-        f"Online under disturbance: worst-case vs nominal check (paper Sec. 6.2; {cfg.preset})"
+        f"Episodes leaving $R_r$ per check and disturbance (paper Sec. 6.2; {cfg.preset})",
+        fontsize=10,
     )
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
