@@ -4,16 +4,22 @@
  * FMPy loads the FMU's shared library and instantiates it; this module only receives the
  * addresses of the already-resolved fmi2SetReal / fmi2DoStep / fmi2GetReal functions, the
  * component pointers and the (ctypes-owned) buffers, and makes the three FMI calls from C.
+ * Optionally (bind_reset) it also makes the six calls of a reset to a given state
+ * (fmi2Reset, parameters, states, fmi2SetupExperiment, enter/exit initialization) for a list of
+ * instances in one Python call (reset_some).
  * It allocates nothing per step, holds no FMU state and never outlives the Python objects that
  * own the memory it points to (the caller keeps them alive).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <stddef.h>
+#include <string.h>
 
 typedef int (*set_real_t)(void *, const unsigned int *, size_t, const double *);
 typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
 typedef int (*do_step_t)(void *, double, double, int);
+typedef int (*component_fn_t)(void *); /* fmi2Reset, fmi2Enter/ExitInitializationMode */
+typedef int (*setup_experiment_t)(void *, int, double, double, int, double);
 
 typedef struct {
     set_real_t set_real;
@@ -30,6 +36,14 @@ typedef struct {
     int *status;                /* n statuses written by step_all */
     Py_ssize_t n;
     double dt;
+    /* bound by bind_reset (NULL until then): the reset sequence of FMUPlantBatch._initialize */
+    component_fn_t reset;
+    setup_experiment_t setup_experiment;
+    component_fn_t enter_init;
+    component_fn_t exit_init;
+    const unsigned int *vr_par; /* n_par parameter value references, applied at every reset */
+    const double *val_par;      /* their values */
+    size_t n_par;
 } Stepper;
 
 static void stepper_free(PyObject *capsule) {
@@ -123,16 +137,118 @@ static PyObject *step_all(PyObject *self, PyObject *const *args, Py_ssize_t narg
     return PyLong_FromLong(failed);
 }
 
+/* bind_reset(capsule, reset, setup_experiment, enter_init, exit_init, vr_par, val_par, n_par)
+ * -> None: the functions and parameters reset_some needs (integer addresses; vr_par and val_par
+ * may be 0 when n_par is 0). */
+static PyObject *bind_reset(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "bind_reset() takes 8 arguments");
+        return NULL;
+    }
+    Stepper *s = (Stepper *)PyCapsule_GetPointer(args[0], "plantsim.Stepper");
+    if (!s) return NULL;
+    component_fn_t reset = (component_fn_t)as_ptr(args[1]);
+    setup_experiment_t setup = (setup_experiment_t)as_ptr(args[2]);
+    component_fn_t enter = (component_fn_t)as_ptr(args[3]);
+    component_fn_t exit_ = (component_fn_t)as_ptr(args[4]);
+    const unsigned int *vr_par = (const unsigned int *)as_ptr(args[5]);
+    const double *val_par = (const double *)as_ptr(args[6]);
+    size_t n_par = (size_t)PyLong_AsSize_t(args[7]);
+    if (PyErr_Occurred()) return NULL;
+    if (!reset || !setup || !enter || !exit_ || (n_par && (!vr_par || !val_par))) {
+        PyErr_SetString(PyExc_ValueError, "bind_reset(): null function or parameter buffer");
+        return NULL;
+    }
+    s->reset = reset;
+    s->setup_experiment = setup;
+    s->enter_init = enter;
+    s->exit_init = exit_;
+    s->vr_par = vr_par;
+    s->val_par = val_par;
+    s->n_par = n_par;
+    Py_RETURN_NONE;
+}
+
+/* Reset instance i to the state x0 (n_out values): copy x0 into its output row, then
+ * fmi2Reset, parameters, states (from that row), fmi2SetupExperiment(no tolerance, t = 0, no
+ * stop time), enter and exit initialization. Returns 0, or the first non-OK (> fmi2Warning)
+ * status shifted by the call: 10 + status for fmi2SetReal (parameters or states), 40 + for
+ * fmi2Reset, 60 + for fmi2SetupExperiment, 70 + for fmi2EnterInitializationMode, 80 + for
+ * fmi2ExitInitializationMode. */
+static int reset_one(const Stepper *s, Py_ssize_t i, const double *x0) {
+    void *c = s->components[i];
+    double *x = s->out + (size_t)i * s->n_out;
+    memcpy(x, x0, s->n_out * sizeof(double));
+    int st = s->reset(c);
+    if (st > 1) return 40 + st;
+    if (s->n_par) {
+        st = s->set_real(c, s->vr_par, s->n_par, s->val_par);
+        if (st > 1) return 10 + st;
+    }
+    st = s->set_real(c, s->vr_out, s->n_out, x);
+    if (st > 1) return 10 + st;
+    st = s->setup_experiment(c, 0, 0.0, 0.0, 0, 0.0);
+    if (st > 1) return 60 + st;
+    st = s->enter_init(c);
+    if (st > 1) return 70 + st;
+    st = s->exit_init(c);
+    if (st > 1) return 80 + st;
+    return 0;
+}
+
+/* reset_some(capsule, index, k, x0) -> (position, code): reset instances index[0..k-1]
+ * (int64 addresses) in that order to the rows of x0 (k * n_out doubles, row-major), stopping at
+ * the first failure: (p, code of reset_one) for the failing position p, (-1, 0) if all succeed. */
+static PyObject *reset_some(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "reset_some() takes 4 arguments");
+        return NULL;
+    }
+    const Stepper *s = (const Stepper *)PyCapsule_GetPointer(args[0], "plantsim.Stepper");
+    if (!s) return NULL;
+    if (!s->reset) {
+        PyErr_SetString(PyExc_RuntimeError, "reset_some(): call bind_reset first");
+        return NULL;
+    }
+    const long long *index = (const long long *)as_ptr(args[1]);
+    Py_ssize_t k = PyLong_AsSsize_t(args[2]);
+    const double *x0 = (const double *)as_ptr(args[3]);
+    if (PyErr_Occurred()) return NULL;
+    if (k < 0 || (k > 0 && (!index || !x0))) {
+        PyErr_SetString(PyExc_ValueError, "reset_some(): k < 0 or null index / x0");
+        return NULL;
+    }
+    for (Py_ssize_t p = 0; p < k; p++) {
+        if (index[p] < 0 || index[p] >= s->n) {
+            PyErr_Format(PyExc_IndexError, "reset_some(): instance index %lld out of range",
+                         index[p]);
+            return NULL;
+        }
+    }
+    for (Py_ssize_t p = 0; p < k; p++) {
+        int code = reset_one(s, (Py_ssize_t)index[p], x0 + (size_t)p * s->n_out);
+        if (code) return Py_BuildValue("(ni)", p, code);
+    }
+    return Py_BuildValue("(ni)", (Py_ssize_t)-1, 0);
+}
+
 static PyMethodDef methods[] = {
     {"make", (PyCFunction)(void (*)(void))make, METH_FASTCALL, "Bind FMI functions and buffers."},
     {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "Step one instance."},
     {"step_all", (PyCFunction)(void (*)(void))step_all, METH_FASTCALL, "Step every instance."},
+    {"bind_reset", (PyCFunction)(void (*)(void))bind_reset, METH_FASTCALL,
+     "Bind the FMI functions and parameters of a reset."},
+    {"reset_some", (PyCFunction)(void (*)(void))reset_some, METH_FASTCALL,
+     "Reset the given instances to given states."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_fmi_fast",
-    "Make the three FMI calls of one co-simulation step from C (see fmu_plant.py).", -1, methods,
+    "Make the FMI calls of co-simulation steps and resets from C (see fmu_plant.py).", -1,
+    methods,
 };
 
 PyMODINIT_FUNC PyInit__fmi_fast(void) { return PyModule_Create(&module); }

@@ -12,10 +12,12 @@ Fast path. FMPy loads the library and instantiates it; each ``step`` then makes 
 calls (``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``) on preallocated buffers and checks their
 status codes. The three calls are made from C by the small extension :mod:`plantsim._fmi_fast`,
 which receives the addresses of the functions FMPy resolved (one Python-level call per step, or
-one per batch for :class:`FMUPlantBatch`, instead of three ctypes calls per instance); the rest
-(validation, error reporting, reset, snapshots) goes through ctypes. Setting an arbitrary
-state uses the standard sequence ``fmi2Reset`` → parameters → states → setup → initialize,
-because FMI allows setting states only before initialization completes.
+one per batch for :class:`FMUPlantBatch`, instead of three ctypes calls per instance).
+:meth:`FMUPlantBatch.reset` makes the six calls of a reset (below) from C as well, one Python
+call for all the instances it resets (the training env resets many instances every step); the
+rest (validation, error reporting, single-plant reset, snapshots) goes through ctypes. Setting an
+arbitrary state uses the standard sequence ``fmi2Reset`` → parameters → states → setup →
+initialize, because FMI allows setting states only before initialization completes.
 
 Errors. A non-OK status from the FMU raises :class:`FMUError` with the FMU's own log message (e.g.
 ``fmi2SetReal: Tc = nan is not finite``). After such an error the instance must be ``reset`` before
@@ -25,6 +27,7 @@ the next step, because FMI leaves an instance's state undefined after an error.
 from __future__ import annotations
 
 import ctypes
+import itertools
 import os
 import shutil
 import weakref
@@ -68,6 +71,14 @@ __all__ = [
 ]
 
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+# the FMI call behind each code // 10 of plantsim._fmi_fast.reset_some (see _fmi_fast.c)
+_RESET_CALLS = {
+    1: "fmi2SetReal",
+    4: "fmi2Reset",
+    6: "fmi2SetupExperiment",
+    7: "fmi2EnterInitializationMode",
+    8: "fmi2ExitInitializationMode",
+}
 _TRUE = ctypes.c_int(fmi2True)
 
 
@@ -108,6 +119,18 @@ class _Variable:
     max: float | None
 
 
+def _route_log(env: Any, instance: bytes, status: int, category: bytes, msg: bytes) -> None:
+    """The FMI logger of every library: the message goes to the library ``env`` names."""
+    lib = _LIBRARIES.get(env or 0)
+    if lib is not None:  # a message of a library being freed has nowhere to go
+        lib._log(instance, status, msg)
+
+
+_LIBRARIES: weakref.WeakValueDictionary[int, _FMULibrary] = weakref.WeakValueDictionary()
+_LIBRARY_IDS = itertools.count(1)
+_LOGGER = fmi2CallbackLoggerTYPE(_route_log)  # module-level: never freed while FMUs may log
+
+
 class _FMULibrary:
     """One extracted FMU: its model description, unzip folder and the per-instance log."""
 
@@ -145,9 +168,15 @@ class _FMULibrary:
         self._finalizer = weakref.finalize(self, shutil.rmtree, self.unzip_dir, True)
         self.messages: dict[str, deque[str]] = {}
         # One callbacks struct for all instances; the C proxy formats the variadic message.
-        self._logger = fmi2CallbackLoggerTYPE(self._log)
+        # FMPy's proxy keeps one logger per process (the last registered), so every library
+        # registers the same module-level logger, which finds the library by the
+        # componentEnvironment the FMU passes back: messages reach the library whose instance
+        # logged them, however many FMUs are loaded or freed.
+        self._id = next(_LIBRARY_IDS)
+        _LIBRARIES[self._id] = self
         self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = self._logger
+        self.callbacks.logger = _LOGGER
+        self.callbacks.componentEnvironment = self._id
         # FMPy's calloc/free carry the right ctypes signatures (a bare libc.calloc would
         # truncate the returned pointer to a C int).
         self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy_calloc)
@@ -156,7 +185,7 @@ class _FMULibrary:
 
         addLoggerProxy(ctypes.byref(self.callbacks))
 
-    def _log(self, env: Any, instance: bytes, status: int, category: bytes, msg: bytes) -> None:
+    def _log(self, instance: bytes, status: int, msg: bytes) -> None:
         name = instance.decode("utf-8", "replace") if instance else ""
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         self.messages.setdefault(name, deque(maxlen=20)).append(
@@ -581,12 +610,10 @@ class FMUPlantBatch(_Common):
         self._X = np.frombuffer(self._x_buf, dtype=np.float64).reshape(self.n, nx)
         self._in_buf = (fmi2Real * (self.n * (nu + nw)))()
         self._IN = np.frombuffer(self._in_buf, dtype=np.float64).reshape(self.n, nu + nw)
-        dptr = ctypes.POINTER(fmi2Real)
-        base_x = ctypes.addressof(self._x_buf)
-        self._x_ptrs = [ctypes.cast(base_x + 8 * nx * i, dptr) for i in range(self.n)]
         self._k_buf = (ctypes.c_longlong * self.n)()  # step counters, read by the C stepper
         self._k = np.frombuffer(self._k_buf, dtype=np.int64)
         self._stepper = self._make_stepper(self._insts, self._in_buf, self._x_buf, self._k_buf)
+        self._bind_reset(self._insts[0])
         self._broken = np.zeros(self.n, dtype=bool)
         if x0 is None:
             x0 = [self._lib.variables[name].start for name in spec.state_names]
@@ -603,10 +630,43 @@ class FMUPlantBatch(_Common):
         """Time of each instance since its last reset (min)."""
         return self._k * self._dt
 
+    def _bind_reset(self, inst: _Instance) -> None:
+        """Give the C stepper the reset sequence of :meth:`_Common._initialize` (same library,
+        so the same function addresses for every instance)."""
+        raw = ctypes.CDLL(inst.slave.dll._name)
+
+        def addr(name: str) -> int | None:
+            return ctypes.cast(getattr(raw, name), ctypes.c_void_p).value
+
+        n_par = len(self._params)
+        _fmi_fast.bind_reset(
+            self._stepper,
+            addr("fmi2Reset"),
+            addr("fmi2SetupExperiment"),
+            addr("fmi2EnterInitializationMode"),
+            addr("fmi2ExitInitializationMode"),
+            ctypes.addressof(self._vr_p) if n_par else 0,
+            ctypes.addressof(self._val_p) if n_par else 0,
+            n_par,
+        )
+
     def reset(self, x0: ArrayLike, index: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Reset all instances to ``x0`` ``(n, n_x)``, or those in ``index`` to ``(k, n_x)``."""
-        x0a = np.asarray(x0, dtype=np.float64)
+        """Reset all instances to ``x0`` ``(n, n_x)``, or those in ``index`` to ``(k, n_x)``.
+
+        Each instance gets ``fmi2Reset`` → parameters → state → setup → initialize, made from C
+        for all of them in one call, in the order of ``index`` (a repeated index ends with its
+        last row). The same as resetting them one by one, errors included: the instances before
+        a rejected state are reset, the rejected one is left needing a reset, the rest are not
+        touched.
+
+        Raises:
+            SpecError: ``x0`` has the wrong shape, or a row is not finite.
+            IndexError: an index is out of range.
+            FMUError: the FMU rejects a state (e.g. outside the variable's declared range).
+        """
+        x0a = np.ascontiguousarray(x0, dtype=np.float64)
         idx = np.arange(self.n) if index is None else np.asarray(index, dtype=np.int64).reshape(-1)
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
         if x0a.shape != (len(idx), self.spec.n_x):
             raise SpecError(
                 f"x0 must have shape ({len(idx)}, {self.spec.n_x}) for {len(idx)} instances, "
@@ -614,13 +674,19 @@ class FMUPlantBatch(_Common):
             )
         if idx.size and (idx.min() < 0 or idx.max() >= self.n):
             raise IndexError(f"instance index out of range 0..{self.n - 1}: {idx.tolist()}")
-        for row, i in zip(x0a, idx.tolist(), strict=True):
-            self._check_x0(row)
-            self._X[i] = row
-            self._broken[i] = True
-            self._initialize(self._insts[i], self._x_ptrs[i])
-            self._k[i] = 0
-            self._broken[i] = False
+        finite = np.isfinite(x0a).all(axis=1)
+        k = len(idx) if finite.all() else int(np.argmin(finite))  # rows before the first bad one
+        if k:
+            pos, code = _fmi_fast.reset_some(self._stepper, idx.ctypes.data, k, x0a.ctypes.data)
+            done = idx[:k] if pos < 0 else idx[:pos]
+            self._k[done] = 0
+            self._broken[done] = False
+            if pos >= 0:  # as one by one: it needs a reset, the later ones are as they were
+                i = int(idx[pos])
+                self._broken[i] = True
+                raise self._insts[i].fail(_RESET_CALLS[code // 10], code % 10)
+        if k < len(idx):
+            self._check_x0(x0a[k])  # raises the SpecError of a one-by-one reset
         return self._X[idx].copy()
 
     def step(self, u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:

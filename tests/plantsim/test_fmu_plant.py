@@ -120,6 +120,99 @@ def test_batch_partial_reset_and_shapes() -> None:
         batch.reset(np.zeros((3, 2)), index=[0, 1])
 
 
+def _histories(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """States in X and inputs in U (igniting ones included) for ``n`` instances."""
+    rng = np.random.default_rng(7)
+    x = np.column_stack([rng.uniform(0.05, 0.95, n), rng.uniform(345.5, 354.5, n)])
+    u = rng.uniform(285.0, 315.0, (n, 1))
+    return x, u
+
+
+@pytest.mark.parametrize("params", [CSTRParameters(), CSTRParameters(UA=1.0e5), None])
+def test_batch_reset_equals_resetting_each_instance(params: CSTRParameters | None) -> None:
+    """The C reset of many instances gives what FMUPlant.reset (ctypes, one instance) gives."""
+    n = 6
+    if params is None:  # no parameters at all: the FMU's own defaults, nothing re-applied
+        batch = FMUPlantBatch(cstr_fmu_path(), n, CSTR_SPEC)
+        single = FMUPlant(cstr_fmu_path(), CSTR_SPEC)
+    else:
+        batch, single = cstr_batch(n, params), cstr_plant(params)
+    x, u = _histories(n)
+    batch.reset(x)
+    for _ in range(3):  # some history, which a reset must wipe out
+        batch.step(u)
+    idx = [4, 1, 5, 1]  # any order; a repeated index ends with its last row
+    rows = _histories(8)[0][:4]
+    got = batch.reset(rows, index=idx)
+    assert np.array_equal(got, rows[[0, 3, 2, 3]][[0, 1, 2, 1]])
+    start = batch.states
+    assert np.array_equal(start[[4, 1, 5]], rows[[0, 3, 2]])
+    assert batch.t.tolist() == pytest.approx([0.3, 0.0, 0.3, 0.3, 0.0, 0.0])
+    steps = [batch.step(u) for _ in range(4)]
+    for i in (4, 1, 5):
+        single.reset(start[i])
+        for k in range(4):
+            assert np.array_equal(single.step(u[i]), steps[k][i]), (i, k)  # bit for bit
+    # a full reset (index None) is the same path
+    batch.reset(start)
+    assert np.array_equal(batch.step(u), steps[0])
+
+
+def test_batch_reset_rejects_bad_states_as_resetting_one_by_one() -> None:
+    batch = cstr_batch(4)
+    batch.reset(np.array([[0.5, 350.0], [0.6, 349.0], [0.4, 351.0], [0.7, 348.0]]))
+    batch.step(np.full((4, 1), 300.0))
+    before = batch.states
+    # a non-finite row: the rows before it are reset, it and the rest are not touched
+    with pytest.raises(SpecError, match="state T = nan is not finite") as e:
+        batch.reset(np.array([[0.55, 350.0], [0.5, float("nan")], [0.6, 349.0]]), index=[0, 1, 2])
+    with pytest.raises(SpecError) as want:
+        cstr_plant().reset([0.5, float("nan")])
+    assert str(e.value) == str(want.value)
+    assert batch.states[0].tolist() == [0.55, 350.0]
+    assert np.array_equal(batch.states[1:], before[1:])
+    assert batch.t.tolist() == pytest.approx([0.0, 0.1, 0.1, 0.1])
+    batch.step(np.full((4, 1), 300.0))  # nothing was left broken
+    before = batch.states
+    # a state the FMU rejects: the same FMUError; that instance must be reset before stepping
+    with pytest.raises(FMUError) as e:
+        batch.reset(np.array([[0.65, 348.0], [-0.5, 350.0], [0.6, 349.0]]), index=[3, 1, 2])
+    with pytest.raises(FMUError) as want:
+        cstr_plant().reset([-0.5, 350.0])
+    assert str(e.value) == str(want.value)
+    assert "cA = -0.5 is outside its declared range" in str(e.value)
+    assert batch.states[3].tolist() == [0.65, 348.0]
+    assert np.array_equal(batch.states[[0, 2]], before[[0, 2]])
+    assert batch.t.tolist() == pytest.approx([0.1, 0.2, 0.2, 0.0])
+    with pytest.raises(FMUError, match=r"instances \[1\] are undefined after an FMU error"):
+        batch.step(np.full((4, 1), 300.0))
+    batch.reset(np.array([[0.5, 350.0]]), index=[1])
+    assert np.isfinite(batch.step(np.full((4, 1), 300.0))).all()
+    with pytest.raises(IndexError, match=r"out of range 0..3: \[4\]"):
+        batch.reset(np.array([[0.5, 350.0]]), index=[4])
+    with pytest.raises(SpecError, match=r"shape \(1, 2\) for 1 instances, got \(2,\)"):
+        batch.reset(np.array([0.5, 350.0]), index=[0])
+    assert batch.reset(np.zeros((0, 2)), index=[]).shape == (0, 2)
+
+
+def test_c_reset_guards_its_arguments() -> None:
+    from plantsim import _fmi_fast
+
+    batch = cstr_batch(2)
+    x = np.array([[0.5, 350.0]])
+    far = np.array([7], dtype=np.int64)
+    with pytest.raises(IndexError, match="instance index 7 out of range"):
+        _fmi_fast.reset_some(batch._stepper, far.ctypes.data, 1, x.ctypes.data)
+    with pytest.raises(TypeError, match="takes 4 arguments"):
+        _fmi_fast.reset_some(batch._stepper)
+    with pytest.raises(ValueError, match="k < 0"):
+        _fmi_fast.reset_some(batch._stepper, far.ctypes.data, -1, x.ctypes.data)
+    plant = cstr_plant()  # a stepper of FMUPlant's kind: no reset bound to it
+    unbound = plant._make_stepper([plant._inst], plant._in_buf, plant._x_buf, plant._clock)
+    with pytest.raises(RuntimeError, match="bind_reset first"):
+        _fmi_fast.reset_some(unbound, far.ctypes.data, 1, x.ctypes.data)
+
+
 def test_disturbance_acts_on_feed_inputs() -> None:
     plant = cstr_plant(x0=[0.5, 350.0])
     nominal = plant.step([300.0])
@@ -202,6 +295,25 @@ def test_batch_error_names_the_instance() -> None:
     batch.reset(np.array([[0.5, 350.0]]), index=[1])
     batch.step(np.full((3, 1), 300.0))
     assert batch.t.tolist() == pytest.approx([0.2, 0.1, 0.2])
+
+
+def test_error_messages_reach_their_plant_with_other_fmus_loaded() -> None:
+    # FMPy's logger proxy holds one logger per process: a plant made later, or freed, must not
+    # take the messages of an earlier one (or leave it a dangling logger)
+    first = cstr_batch(2)
+    later = cstr_plant()
+    with pytest.raises(FMUError, match=r"instance 1: .*Tc = nan is not finite"):
+        first.step(np.array([[300.0], [float("nan")]]))
+    with pytest.raises(FMUError, match=r"cA = -0.5 is outside its declared range"):
+        first.reset(np.array([[-0.5, 350.0]]), index=[0])
+    del later
+    import gc
+
+    gc.collect()
+    with pytest.raises(FMUError, match=r"T = 0.5 is outside its declared range"):
+        cstr_plant().reset([0.5, 0.5])
+    with pytest.raises(FMUError, match=r"cA = 200 is outside its declared range"):
+        first.reset(np.array([[200.0, 350.0]]), index=[1])
 
 
 def test_missing_and_corrupt_fmu(tmp_path: Path) -> None:
