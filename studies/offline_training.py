@@ -3,16 +3,25 @@
 ``runs`` independent agents are trained with the CIS (initial states in R, reward on R, state reset
 on R) on the CSTR FMU, each for ``ppo.episodes`` episodes, in parallel processes through
 :mod:`studies.sweep` (resumable). Each agent is then tested on the same seeded test initial states
-in R (:mod:`studies.evaluation`). Outputs in ``<out>/offline-training/<preset>/``:
+in R (:mod:`studies.evaluation`).
+
+Two trainers (``trainer``), the same algorithm: ``"batched"`` (default) trains ``seeds_per_task``
+seeds together in one process with :class:`controllers.batched_ppo.BatchedPPO` (one sweep task
+per group of seeds, :func:`train_and_evaluate_group`); ``"sb3"`` trains each seed alone with
+:class:`controllers.ppo.CISPPO` (one task per run, :func:`train_and_evaluate`). Outputs in
+``<out>/offline-training/<preset>/``:
 
 * ``results.json`` — config, seeds, set and test-state digests, every run's failure rate and the
   curve summary (every number of the table and figure);
 * ``training_curves.csv`` — per episode: mean and std across runs of the running mean of the last
   100 episode scores (unscaled, paper eq. 28);
 * ``failure_rates.csv`` — Table 2; ``test_states.csv`` — the test initial states;
-* ``training_score.png`` — Fig. 5; ``runs/`` — per-run results and the saved agents.
+* ``training_score.png`` — Fig. 5; ``runs/`` — the sweep's task files (``run-XX.json`` for
+  ``sb3``; ``runs-01-10.json`` per group for ``batched``, with per-run copies in
+  ``runs/per-run/run-XX.json``) and the saved agents ``runs/run-XX-agent/``.
 
-:func:`train_and_evaluate` (one run, with failure rates at checkpoints) is shared with
+:func:`train_and_evaluate`, :func:`train_and_evaluate_group` (runs with failure rates at
+checkpoints) and :func:`run_trainings` (the sweep over either) are shared with
 :mod:`studies.sampling_efficiency`.
 """
 
@@ -51,16 +60,25 @@ from studies.sweep import LocalBackend, Task, run_sweep
 __all__ = [
     "OfflineTrainingConfig",
     "PAPER_TABLE_2",
+    "RunPlan",
+    "TRAINERS",
     "add_cli",
+    "check_trainer",
     "load_preset",
     "load_safe_set",
     "main",
+    "plan_run",
+    "run_trainings",
     "running_mean",
     "train_and_evaluate",
+    "train_and_evaluate_group",
 ]
 
 STUDY = "offline-training"
 PRESETS = ("quick", "default", "paper")
+TRAINERS = ("batched", "sb3")
+"""``"batched"``: :class:`~controllers.batched_ppo.BatchedPPO`, seeds trained together;
+``"sb3"``: :class:`~controllers.ppo.CISPPO`, one process per run."""
 # Paper Table 2: failure rate (%) of the 20 with-CIS runs after 10,000 episodes (mean 8.42).
 PAPER_TABLE_2 = (
     7.91,
@@ -98,6 +116,20 @@ def check_study_basics(preset: str, runs: int, seed: int, workers: int) -> None:
         raise ConfigError(f"need runs >= 1, seed >= 0, workers >= 0; got {runs}, {seed}, {workers}")
 
 
+def check_trainer(trainer: str, seeds_per_task: int) -> None:
+    """The trainer settings every offline study config shares.
+
+    Raises:
+        ConfigError: ``trainer`` is not one of :data:`TRAINERS`, or ``seeds_per_task < 1``.
+    """
+    if trainer not in TRAINERS:
+        raise ConfigError(f"trainer {trainer!r} is not valid; choose one of: {', '.join(TRAINERS)}")
+    if isinstance(seeds_per_task, bool) or not isinstance(seeds_per_task, int):
+        raise ConfigError(f"seeds_per_task must be an integer, got {seeds_per_task!r}")
+    if seeds_per_task < 1:
+        raise ConfigError(f"seeds_per_task must be >= 1, got {seeds_per_task}")
+
+
 @dataclass(frozen=True)
 class OfflineTrainingConfig:
     """The offline-training study; presets in ``studies/presets/offline_training/``."""
@@ -120,9 +152,15 @@ class OfflineTrainingConfig:
     """Results root."""
     workers: int = 0
     """Parallel training processes; 0 = one per core."""
+    trainer: str = "batched"
+    """``"batched"``: ``seeds_per_task`` seeds trained together in one process (BatchedPPO);
+    ``"sb3"``: one process per run (CISPPO). The same algorithm (see README)."""
+    seeds_per_task: int = 10
+    """With the batched trainer: seeds per sweep task (one process, one BatchedPPO)."""
 
     def __post_init__(self) -> None:
         check_study_basics(self.preset, self.runs, self.seed, self.workers)
+        check_trainer(self.trainer, self.seeds_per_task)
         _check_steps(self.ppo, self.env, self.evaluation)
 
     @property
@@ -188,17 +226,28 @@ def load_safe_set(path: str | Path, spec: PlantSpec) -> tuple[Polytope, str]:
 
 
 # -- one run --------------------------------------------------------------------------------------
-def train_and_evaluate(args: dict[str, Any], progress: Callable[[int], None]) -> dict[str, Any]:
-    """One training run with failure-rate tests at checkpoints (a :mod:`studies.sweep` task).
+@dataclass(frozen=True)
+class _Inputs:
+    """What a training task reads, checked against the digests planned by the study."""
 
-    ``args``: ``ppo``, ``env``, ``evaluation`` (config dicts), ``cis`` (bool: S = the CIS, or X),
-    ``set_file`` + ``set_digest``, ``test_states`` + ``test_digest``, ``checkpoints`` (increasing
-    episode counts; the last equals ``ppo.episodes``), ``agent_dir`` (where the final agent is
-    saved, or None). Training k episodes and continuing is exactly training at once (constant
-    learning rate; tested), so every checkpoint is "an agent trained for k episodes".
+    ppo: PPOConfig
+    env: EnvConfig
+    ev: EvalConfig
+    R: Polytope
+    """The CIS: the failure test's region (and the training set S with ``cis``)."""
+    S: SafeSet
+    """The training env's set: R with the CIS, else the box X."""
+    x0: NDArray[np.float64]
+    """The test initial states ``(n_states, n_x)``."""
+
+
+def _load_inputs(args: dict[str, Any]) -> _Inputs:
+    """Configs, set and test states of a task; fails if a file changed since planning.
+
+    Raises:
+        ConfigError: the set file changed (or cannot be used).
+        CorruptFileError: the test-state file changed.
     """
-    from plantsim.fmu_plant import cstr_batch
-
     ppo = from_dict(PPOConfig, args["ppo"])
     env = from_dict(EnvConfig, args["env"])
     ev = from_dict(EvalConfig, args["evaluation"])
@@ -209,24 +258,47 @@ def train_and_evaluate(args: dict[str, Any], progress: Callable[[int], None]) ->
     if _array_digest(x0) != args["test_digest"]:
         raise CorruptFileError(f"{args['test_states']} changed since the sweep was planned")
     S: SafeSet = R if args["cis"] else CSTR_SPEC.X
-    agent = CISPPO(CISVecEnv(cstr_batch(ppo.n_envs), S, env), CSTR_SPEC, ppo)
+    return _Inputs(ppo, env, ev, R, S, x0)
+
+
+def _checkpoint(episodes: int, res: Any, digest: str) -> dict[str, Any]:
+    return {
+        "episodes": episodes,
+        "failure_rate": res.rate,
+        "n_failed": res.n_failed,
+        "policy_digest": digest,
+    }
+
+
+def train_and_evaluate(args: dict[str, Any], progress: Callable[[int], None]) -> dict[str, Any]:
+    """One training run with failure-rate tests at checkpoints (a :mod:`studies.sweep` task).
+
+    ``args``: ``ppo``, ``env``, ``evaluation`` (config dicts), ``cis`` (bool: S = the CIS, or X),
+    ``set_file`` + ``set_digest``, ``test_states`` + ``test_digest``, ``checkpoints`` (increasing
+    episode counts; the last equals ``ppo.episodes``), ``agent_dir`` (where the final agent is
+    saved, or None). Training k episodes and continuing is exactly training at once (constant
+    learning rate; tested), so every checkpoint is "an agent trained for k episodes".
+
+    Returns:
+        ``scores`` (unscaled, per episode), ``checkpoints`` (per checkpoint: ``episodes``,
+        ``failure_rate`` (fraction), ``n_failed``, ``policy_digest``), ``seconds_train`` and
+        ``seconds_eval`` (wall time, s), ``steps_per_second`` (training env-steps per second).
+    """
+    from plantsim.fmu_plant import cstr_batch
+
+    inp = _load_inputs(args)
+    ppo, ev, x0 = inp.ppo, inp.ev, inp.x0
+    agent = CISPPO(CISVecEnv(cstr_batch(ppo.n_envs), inp.S, inp.env), CSTR_SPEC, ppo)
     test_plant = cstr_batch(min(ev.batch, len(x0)))
     checkpoints, t_train, t_eval = [], 0.0, 0.0
     for k in args["checkpoints"]:
         t0 = time.perf_counter()
         agent.train(k - agent.episodes_done, on_episodes=progress)
         t1 = time.perf_counter()
-        res = failure_rate(agent.act_batch, test_plant, R, x0, ev.episode_steps)
+        res = failure_rate(agent.act_batch, test_plant, inp.R, x0, ev.episode_steps)
         t_eval += time.perf_counter() - t1
         t_train += t1 - t0
-        checkpoints.append(
-            {
-                "episodes": k,
-                "failure_rate": res.rate,
-                "n_failed": res.n_failed,
-                "policy_digest": agent.parameters_digest(),
-            }
-        )
+        checkpoints.append(_checkpoint(k, res, agent.parameters_digest()))
     if args.get("agent_dir"):
         agent.save(args["agent_dir"])
     return {
@@ -236,6 +308,203 @@ def train_and_evaluate(args: dict[str, Any], progress: Callable[[int], None]) ->
         "seconds_eval": t_eval,
         "steps_per_second": ppo.episode_steps * agent.episodes_done / max(t_train, 1e-9),
     }
+
+
+def train_and_evaluate_group(
+    args: dict[str, Any], progress: Callable[[int], None]
+) -> dict[str, Any]:
+    """Several seeds' runs trained together by one :class:`~controllers.batched_ppo.BatchedPPO`.
+
+    ``args`` as :func:`train_and_evaluate`'s (``ppo.seed`` is ignored) plus ``seeds`` (one per
+    run) and ``agent_dirs`` (per seed, where its final agent is saved, or None) instead of
+    ``agent_dir``. All seeds train on one :class:`~plantsim.envs.CISVecEnv` over one
+    ``FMUPlantBatch`` of ``len(seeds) · ppo.n_envs`` instances; at every checkpoint each agent is
+    exported (:meth:`BatchedPPO.agent`, an ordinary CISPPO) and tested as
+    :func:`train_and_evaluate` tests its agent. Seed ``s``'s run is SB3's PPO for ``s`` (to
+    float32 rounding; see :mod:`controllers.batched_ppo`) whatever the other seeds are.
+
+    Returns:
+        ``{"runs": [...]}``, per seed in order a dict as :func:`train_and_evaluate` returns, plus
+        ``seed`` and ``seeds_trained_together`` (this task's seeds). ``seconds_train`` is the
+        group's training wall time (shared by its runs), ``steps_per_second`` the run's own
+        env-steps per second of it (the process trained ``len(seeds)`` times as many).
+
+    Raises:
+        ConfigError: ``seeds`` is empty or ``agent_dirs`` has another length.
+    """
+    from controllers.batched_ppo import BatchedPPO
+    from plantsim.fmu_plant import cstr_batch
+
+    seeds, agent_dirs = list(args["seeds"]), list(args["agent_dirs"])
+    if not seeds or len(agent_dirs) != len(seeds):
+        raise ConfigError(
+            f"a group needs seeds and one agent_dirs entry per seed, got {len(seeds)} seeds and "
+            f"{len(agent_dirs)} agent_dirs"
+        )
+    inp = _load_inputs(args)
+    ppo, ev, x0, n = inp.ppo, inp.ev, inp.x0, len(seeds)
+    venv = CISVecEnv(cstr_batch(n * ppo.n_envs), inp.S, inp.env)
+    trainer = BatchedPPO(venv, CSTR_SPEC, ppo, seeds)
+    test_plant = cstr_batch(min(ev.batch, len(x0)))
+    checkpoints: list[list[dict[str, Any]]] = [[] for _ in seeds]
+    t_eval, t_train = [0.0] * n, 0.0
+    for k in args["checkpoints"]:
+        t0 = time.perf_counter()
+        trainer.train(k - trainer.episodes_done, on_episodes=progress)
+        t_train += time.perf_counter() - t0
+        for j in range(n):
+            t1 = time.perf_counter()
+            agent = trainer.agent(j)
+            res = failure_rate(agent.act_batch, test_plant, inp.R, x0, ev.episode_steps)
+            t_eval[j] += time.perf_counter() - t1
+            checkpoints[j].append(_checkpoint(k, res, agent.parameters_digest()))
+    for j, folder in enumerate(agent_dirs):
+        if folder:
+            trainer.agent(j).save(folder)
+    steps = ppo.episode_steps * trainer.episodes_done
+    return {
+        "runs": [
+            {
+                "scores": trainer.episode_scores[j],
+                "checkpoints": checkpoints[j],
+                "seconds_train": t_train,
+                "seconds_eval": t_eval[j],
+                "steps_per_second": steps / max(t_train, 1e-9),
+                "seed": int(s),
+                "seeds_trained_together": [int(x) for x in seeds],
+            }
+            for j, s in enumerate(seeds)
+        ]
+    }
+
+
+# -- the sweep over runs --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunPlan:
+    """One training run of a study, as :func:`train_and_evaluate` would perform it."""
+
+    key: str
+    """The run's name, e.g. ``"run-03"`` or ``"with-cis/run-03"`` (``<group>run-<number>``)."""
+    group: str
+    """Key prefix shared by runs that may train together (``""`` or ``"with-cis/"``)."""
+    number: int
+    """Run number (1-based) within its group."""
+    seed: int
+    """The run's seed."""
+    args: dict[str, Any]
+    """:func:`train_and_evaluate`'s arguments (``ppo.seed`` = ``seed``, ``agent_dir``)."""
+
+
+def plan_run(group: str, number: int, seed: int, args: dict[str, Any]) -> RunPlan:
+    """A :class:`RunPlan` named ``<group>run-<number:02d>``."""
+    return RunPlan(f"{group}run-{number:02d}", group, number, seed, args)
+
+
+def _tasks(
+    plans: Sequence[RunPlan], trainer: str, seeds_per_task: int
+) -> tuple[list[Task], dict[str, tuple[str, int]]]:
+    """The sweep's tasks and, per run key, (task key, index of the run in the task's result)."""
+    fn = "studies.offline_training:train_and_evaluate"  # stable names: file digests use them
+    if trainer == "sb3":  # one task per run: today's keys and arguments (old files resume)
+        tasks = [
+            Task(p.key, fn, p.args, from_dict(PPOConfig, p.args["ppo"]).episodes) for p in plans
+        ]
+        return tasks, {p.key: (p.key, -1) for p in plans}
+    tasks, where = [], {}
+    by_group: dict[str, list[RunPlan]] = {}
+    for p in plans:
+        by_group.setdefault(p.group, []).append(p)
+    chunks = [
+        runs[i : i + seeds_per_task]
+        for runs in by_group.values()
+        for i in range(0, len(runs), seeds_per_task)
+    ]
+    # interleave the groups (with-cis 1-10, without-cis 1-10, with-cis 11-20, ...) as sb3 does
+    chunks.sort(key=lambda c: (c[0].number, list(by_group).index(c[0].group)))
+    for chunk in chunks:
+        first = chunk[0]
+        shared = {k: v for k, v in first.args.items() if k != "agent_dir"}
+        shared["ppo"] = {**first.args["ppo"], "seed": first.seed}
+        for p in chunk[1:]:
+            mine = {k: v for k, v in p.args.items() if k != "agent_dir"}
+            if {**mine, "ppo": {**mine["ppo"], "seed": first.seed}} != shared:
+                raise ConfigError(f"runs {first.key} and {p.key} differ beyond seed and agent_dir")
+        key = f"{first.group}runs-{first.number:02d}-{chunk[-1].number:02d}"
+        args = {
+            **shared,
+            "seeds": [p.seed for p in chunk],
+            "agent_dirs": [p.args.get("agent_dir") for p in chunk],
+        }
+        units = from_dict(PPOConfig, shared["ppo"]).episodes * len(chunk)
+        tasks.append(Task(key, f"{fn}_group", args, units))
+        where.update({p.key: (key, j) for j, p in enumerate(chunk)})
+    return tasks, where
+
+
+def run_trainings(
+    plans: Sequence[RunPlan],
+    folder: Path,
+    trainer: str,
+    seeds_per_task: int,
+    workers: int,
+    desc: str,
+) -> dict[str, dict[str, Any]]:
+    """Run (or resume) the training runs of a study through :func:`studies.sweep.run_sweep`.
+
+    ``trainer="sb3"``: one task per run (:func:`train_and_evaluate`), its file
+    ``runs/<run key>.json``. ``trainer="batched"``: consecutive runs of a group, up to
+    ``seeds_per_task`` of them, form one task (:func:`train_and_evaluate_group`) named
+    ``<group>runs-<first>-<last>``, whose file ``runs/<task key>.json`` is what a rerun resumes;
+    each run's result is also copied (atomically) to ``runs/per-run/<run key>.json``.
+
+    Args:
+        plans: the runs, in order.
+        folder: the study folder (the sweep's ``out``).
+        trainer: one of :data:`TRAINERS`.
+        seeds_per_task: runs per task with the batched trainer.
+        workers: parallel processes; 0 = one per core.
+        desc: label of the progress bar.
+
+    Returns:
+        Per run key, in ``plans``' order, the run's result (as :func:`train_and_evaluate`
+        returns; with the batched trainer also ``seed`` and ``seeds_trained_together``).
+    """
+    check_trainer(trainer, seeds_per_task)
+    tasks, where = _tasks(plans, trainer, seeds_per_task)
+    sweep = run_sweep(tasks, folder, _backend(workers), desc=desc)
+    if trainer == "sb3":
+        return {p.key: sweep.results[p.key] for p in plans}
+    digests = {t.key: t.digest for t in tasks}
+    out = {}
+    for p in plans:
+        task_key, j = where[p.key]
+        result = sweep.results[task_key]["runs"][j]
+        if result.get("seed") != p.seed:
+            raise CorruptFileError(
+                f"task {task_key}'s run {j} has seed {result.get('seed')}, expected {p.seed}"
+            )
+        copy = {
+            "key": p.key,
+            "seed": p.seed,
+            "trainer": trainer,
+            "task": task_key,
+            "task_digest": digests[task_key],
+            "agent_dir": p.args.get("agent_dir"),
+            "result": result,
+        }
+        _write_if_changed(folder / "runs" / "per-run" / f"{p.key}.json", copy)
+        out[p.key] = result
+    return out
+
+
+def _write_if_changed(path: Path, obj: dict[str, Any]) -> None:
+    """Write ``obj`` as JSON atomically unless ``path`` already holds exactly it."""
+    try:
+        if read_json(path) == obj:
+            return
+    except (FileNotFoundError, CorruptFileError):
+        pass
+    write_json_atomic(path, obj)
 
 
 def _array_digest(a: NDArray[np.float64]) -> str:
@@ -273,11 +542,12 @@ def main(config: OfflineTrainingConfig | None = None) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     test_path, test_digest = prepare_test_states(folder, R, cfg.evaluation)
     seeds = [cfg.seed + i for i in range(cfg.runs)]
-    tasks = [
-        Task(
-            key=f"run-{i + 1:02d}",
-            fn="studies.offline_training:train_and_evaluate",
-            args={
+    plans = [
+        plan_run(
+            "",
+            i + 1,
+            s,
+            {
                 "ppo": to_dict(replace(cfg.ppo, seed=s)),
                 "env": to_dict(cfg.env),
                 "evaluation": to_dict(cfg.evaluation),
@@ -289,12 +559,11 @@ def main(config: OfflineTrainingConfig | None = None) -> Path:
                 "checkpoints": [cfg.ppo.episodes],
                 "agent_dir": str(folder / "runs" / f"run-{i + 1:02d}-agent"),
             },
-            units=cfg.ppo.episodes,
         )
         for i, s in enumerate(seeds)
     ]
-    sweep = run_sweep(tasks, folder, _backend(cfg.workers), desc=STUDY)
-    runs = [sweep.results[t.key] for t in tasks]
+    done = run_trainings(plans, folder, cfg.trainer, cfg.seeds_per_task, cfg.workers, STUDY)
+    runs = [done[p.key] for p in plans]
 
     rates = [100.0 * r["checkpoints"][-1]["failure_rate"] for r in runs]
     curves = np.stack([running_mean(r["scores"]) for r in runs])
@@ -333,7 +602,10 @@ def main(config: OfflineTrainingConfig | None = None) -> Path:
         "running_score": {
             str(m): {"mean": float(mean[m - 1]), "std": float(std[m - 1])} for m in marks
         },
+        "trainer": cfg.trainer,
+        "seeds_per_task": cfg.seeds_per_task,
         "steps_per_second_per_run": [r["steps_per_second"] for r in runs],
+        "seconds_train_per_run": [r["seconds_train"] for r in runs],
         "paper": {
             "table_2_percent": list(PAPER_TABLE_2),
             "mean": float(np.mean(PAPER_TABLE_2)),
@@ -410,6 +682,8 @@ def config_from_args(cls: type, study_folder: str, args: argparse.Namespace) -> 
         changes["workers"] = args.workers
     if args.runs is not None:
         changes["runs"] = args.runs
+    if getattr(args, "trainer", None) is not None:
+        changes["trainer"] = args.trainer
     return from_dict(cls, {**to_dict(cfg), **changes}) if changes else cfg
 
 
@@ -420,6 +694,12 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="results root (default results)")
     p.add_argument("--workers", type=int, help="parallel runs (default one per core)")
     p.add_argument("--runs", type=int, help="override the preset's number of runs")
+    p.add_argument(
+        "--trainer",
+        choices=TRAINERS,
+        help="batched: seeds_per_task seeds trained together per process (default); "
+        "sb3: one process per run",
+    )
 
 
 def register_study(

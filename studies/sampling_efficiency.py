@@ -6,11 +6,15 @@ dataset size; both are tested on the same test initial states in R at every size
 ``checkpoints`` (paper: 10k, 20k, 30k, 40k, 50k episodes). With a constant learning rate, training
 k episodes is exactly the first k episodes of a longer run (``tests/controllers/test_ppo.py``
 proves it bit for bit), so a checkpoint is an agent trained on k episodes — one run per seed and
-mode instead of one per size.
+mode instead of one per size. The runs train with ``trainer`` (``"batched"``: ``seeds_per_task``
+seeds of one mode together per process; ``"sb3"``: one process per run), as in
+:mod:`studies.offline_training`.
 
 Outputs in ``<out>/sampling-efficiency/<preset>/``: ``results.json`` (config, seeds, every
 per-run failure rate, the table), ``failure_rates.csv`` (per run, mode and size),
-``table_3.csv`` (mean ± std per size), ``failure_vs_episodes.png``, ``test_states.csv``, ``runs/``.
+``table_3.csv`` (mean ± std per size), ``failure_vs_episodes.png``, ``test_states.csv``, ``runs/``
+(task files: ``<mode>/run-XX.json`` for ``sb3``, ``<mode>/runs-01-10.json`` per group for
+``batched`` with per-run copies ``per-run/<mode>/run-XX.json``; agents ``<mode>/run-XX-agent/``).
 """
 
 from __future__ import annotations
@@ -30,14 +34,15 @@ from plantsim.envs import EnvConfig
 from plantsim.io import write_csv_atomic, write_json_atomic
 from studies.evaluation import EvalConfig
 from studies.offline_training import (
-    _backend,
     _check_steps,
     check_study_basics,
+    check_trainer,
     load_safe_set,
+    plan_run,
     prepare_test_states,
     register_study,
+    run_trainings,
 )
-from studies.sweep import Task, run_sweep
 
 __all__ = ["PAPER_TABLE_3", "SamplingEfficiencyConfig", "add_cli", "main"]
 
@@ -78,9 +83,15 @@ class SamplingEfficiencyConfig:
     """Results root."""
     workers: int = 0
     """Parallel training processes; 0 = one per core."""
+    trainer: str = "batched"
+    """``"batched"``: ``seeds_per_task`` seeds of one mode trained together in one process
+    (BatchedPPO); ``"sb3"``: one process per run (CISPPO). The same algorithm (see README)."""
+    seeds_per_task: int = 10
+    """With the batched trainer: seeds per sweep task (one process, one BatchedPPO)."""
 
     def __post_init__(self) -> None:
         check_study_basics(self.preset, self.runs, self.seed, self.workers)
+        check_trainer(self.trainer, self.seeds_per_task)
         c = self.checkpoints
         if not c or any(k < 1 for k in c) or list(c) != sorted(set(c)):
             raise ConfigError(f"checkpoints must be increasing positive episode counts, got {c}")
@@ -122,7 +133,7 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     test_path, test_digest = prepare_test_states(folder, R, cfg.evaluation)
     seeds = [cfg.seed + i for i in range(cfg.runs)]
-    tasks = []
+    plans = []
     for i, s in enumerate(seeds):
         for mode in MODES:
             key = f"{mode}/run-{i + 1:02d}"
@@ -138,19 +149,14 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
                 "checkpoints": list(cfg.checkpoints),
                 "agent_dir": str(folder / "runs" / f"{key}-agent"),
             }
-            tasks.append(
-                Task(key, "studies.offline_training:train_and_evaluate", args, cfg.ppo.episodes)
-            )
-    sweep = run_sweep(tasks, folder, _backend(cfg.workers), desc=STUDY)
+            plans.append(plan_run(f"{mode}/", i + 1, s, args))
+    done = run_trainings(plans, folder, cfg.trainer, cfg.seeds_per_task, cfg.workers, STUDY)
 
     # rate[mode][run][checkpoint] in percent
     rate = {
         mode: np.array(
             [
-                [
-                    100.0 * c["failure_rate"]
-                    for c in sweep.results[f"{mode}/run-{i + 1:02d}"]["checkpoints"]
-                ]
+                [100.0 * c["failure_rate"] for c in done[f"{mode}/run-{i + 1:02d}"]["checkpoints"]]
                 for i in range(cfg.runs)
             ]
         )
@@ -191,6 +197,8 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
         "set_sha256": set_digest,
         "test_states": test_path.name,
         "test_states_sha256": test_digest,
+        "trainer": cfg.trainer,
+        "seeds_per_task": cfg.seeds_per_task,
         "table": table,
         "per_run_percent": {m: rate[m].tolist() for m in MODES},
         "with_cis_lower_at_every_size": all(t["with_cis_lower"] for t in table),
@@ -199,6 +207,14 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
                 str(k): {"with_cis": v[0], "without_cis": v[1]} for k, v in PAPER_TABLE_3.items()
             },
             "runs": 20,
+        },
+        "steps_per_second_per_run": {
+            m: [done[f"{m}/run-{i + 1:02d}"]["steps_per_second"] for i in range(cfg.runs)]
+            for m in MODES
+        },
+        "seconds_train_per_run": {
+            m: [done[f"{m}/run-{i + 1:02d}"]["seconds_train"] for i in range(cfg.runs)]
+            for m in MODES
         },
     }
     write_json_atomic(folder / "results.json", results)
