@@ -472,13 +472,37 @@ def run_trainings(
     check_trainer(trainer, seeds_per_task)
     tasks, where = _tasks(plans, trainer, seeds_per_task)
     sweep = run_sweep(tasks, folder, _backend(workers), desc=desc)
+
+    def run_result(p: RunPlan) -> dict[str, Any]:
+        task_key, j = where[p.key]
+        res = sweep.results[task_key]
+        return res if j < 0 else res["runs"][j]
+
+    # A reused task file vouches for its runs' saved agents only if they are still the agents it
+    # describes (the other trainer, or a hand copy, may have written the same folders since).
+    stale = sorted(
+        {
+            where[p.key][0]
+            for p in plans
+            if where[p.key][0] in sweep.skipped
+            and not _agent_matches(p.args.get("agent_dir"), run_result(p))
+        }
+    )
+    if stale:
+        for key in stale:
+            print(
+                f"sweep: redoing {key}: a saved agent is not the one its result describes",
+                file=sys.stderr,
+            )
+            (folder / "runs" / f"{key}.json").unlink()
+        sweep = run_sweep(tasks, folder, _backend(workers), desc=desc)
     if trainer == "sb3":
         return {p.key: sweep.results[p.key] for p in plans}
     digests = {t.key: t.digest for t in tasks}
     out = {}
     for p in plans:
         task_key, j = where[p.key]
-        result = sweep.results[task_key]["runs"][j]
+        result = run_result(p)
         if result.get("seed") != p.seed:
             raise CorruptFileError(
                 f"task {task_key}'s run {j} has seed {result.get('seed')}, expected {p.seed}"
@@ -495,6 +519,17 @@ def run_trainings(
         _write_if_changed(folder / "runs" / "per-run" / f"{p.key}.json", copy)
         out[p.key] = result
     return out
+
+
+def _agent_matches(agent_dir: str | None, result: dict[str, Any]) -> bool:
+    """Whether ``agent_dir`` (if any) holds the agent of ``result``'s last checkpoint."""
+    if not agent_dir:
+        return True
+    try:
+        agent = CISPPO.load(agent_dir, CSTR_SPEC)
+    except (CorruptFileError, ConfigError):
+        return False
+    return agent.parameters_digest() == result["checkpoints"][-1]["policy_digest"]
 
 
 def _write_if_changed(path: Path, obj: dict[str, Any]) -> None:

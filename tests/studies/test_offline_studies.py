@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -191,6 +192,17 @@ def test_batched_offline_training_groups_per_run_files_and_resume(
         per_run[0]["result"]
     )
     assert (runs / "runs-03-03.json").stat().st_mtime_ns == before[runs / "runs-03-03.json"]
+
+    # a saved agent that is not the one its result describes (e.g. written by the other trainer
+    # into the same folder) makes its task redo; the other task is not touched
+    shutil.rmtree(runs / "run-01-agent")
+    shutil.copytree(runs / "run-03-agent", runs / "run-01-agent")
+    before = _mtimes(runs)
+    offline_training.main(_offline(set_file, tmp_path / "b", runs=3, seeds_per_task=2))
+    assert (runs / "runs-01-02.json").stat().st_mtime_ns > before[runs / "runs-01-02.json"]
+    assert (runs / "runs-03-03.json").stat().st_mtime_ns == before[runs / "runs-03-03.json"]
+    restored = CISPPO.load(runs / "run-01-agent", CSTR_SPEC).parameters_digest()
+    assert restored == per_run[0]["result"]["checkpoints"][-1]["policy_digest"]
 
     # how seeds are grouped changes nothing: seeds trained together equal seeds trained apart
     one = offline_training.main(_offline(set_file, tmp_path / "c", runs=3, seeds_per_task=3))
