@@ -166,7 +166,8 @@ def _safe_set(path: str | None) -> tuple[SafeSet, str]:
         path = str(DEFAULT_SET)
     if path is not None:
         return load_safe_set(path, CSTR_SPEC)[0], path
-    # NOT the CIS: a band of the CIS's shape (DESIGN.md), the same as tests/standins.py. The speed
+    # NOT the CIS: a band of the CIS's shape (c_A in [0.39, 0.90] at 345 K down to
+    # [0.15, 0.52] at 355 K on a 200x200 grid), the same as tests/standins.py. The speed
     # depends on the set only through how often the state is reset.
     lo, hi = (0.15 - 0.39) / 10.0, (0.52 - 0.90) / 10.0
     A = [[-1.0, lo], [1.0, -hi], [0.0, 1.0], [0.0, -1.0]]

@@ -8,9 +8,10 @@ from a handful of ``(x, u, r, x̂')`` tuples, which is what the Safety Superviso
 needs (paper Sec. 3.2) — so the same policy object is trained offline and updated online.
 
 Reward scale (a documented part of the preset). The paper's rewards are ``10,000 / -1,000``
-(eq. 28). SB3 PPO fed those raw values learned nothing in 1,000 episodes (measured, DESIGN.md; a
-likely reason, not verified: returns of order 1e6 give a value loss of order 1e12, and the global
-gradient-norm clip then shrinks the policy's share of the gradient to almost nothing), while the
+(eq. 28). SB3 PPO fed those raw values learned nothing in 1,000 episodes (measured: a flat
+training score, a near-constant policy T_c ≈ 300 K, 100% test failures; with normalization 16.9%;
+a likely reason, not verified: returns of order 1e6 give a value loss of order 1e12, and the
+global gradient-norm clip then shrinks the policy's share of the gradient to almost nothing), the
 same run with return-based reward normalization learned. So the agent sees
 ``r / sqrt(Var[discounted return] + 1e-8)`` — the arithmetic of SB3's
 ``VecNormalize(norm_obs=False, norm_reward=True)``, in the leaner :class:`RewardNormalizer`; running

@@ -1,8 +1,9 @@
 """The controllers' model of a plant in CasADi: right-hand side, one-step map, steady states.
 
 The model is what the controller *believes* (nominal parameters, ``w = 0`` or a chosen worst case);
-the plant is what really happens (DESIGN.md, "The closed loop"). :class:`CasadiModel` is generic
-over any plant given by a :class:`~plantsim.spec.PlantSpec` and a symbolic right-hand side
+the plant is what really happens (ARCHITECTURE.md, "the closed loop").
+:class:`CasadiModel` is generic over any plant given by a :class:`~plantsim.spec.PlantSpec`
+and a symbolic right-hand side
 ``dx/dt = f(x, u, w)``; :func:`cstr_model` builds the paper's CSTR (Sec. 5.1).
 
 The one-step map ``x' = F(x, u, w)`` integrates ``f`` over one sampling time ``dt`` with constant

@@ -3,7 +3,8 @@
 ``LinearPlant`` / ``LinearBatch`` step a cheap, stable linear caricature of the CSTR on the CSTR's
 spec (:func:`linear_step`). Test fixtures with the real interfaces, not a plant model: fixed-step
 RK4 on the real CSTR blows up after ignition unless it takes hundreds of substeps (too slow here).
-:func:`band_polytope` is an ad-hoc polytope shaped like the CIS band described in DESIGN.md — a
+:func:`band_polytope` is an ad-hoc polytope shaped like the computed CIS band (c_A in about
+[0.39, 0.90] at 345 K down to [0.15, 0.52] at 355 K) — a
 test fixture, not the paper's (certified) CIS.
 """
 
@@ -96,7 +97,8 @@ class LinearPlant:
 
 
 def band_polytope() -> Polytope:
-    """TEST FIXTURE (not the paper's CIS): the band with corners read off DESIGN.md.
+    """TEST FIXTURE (not the paper's CIS): the band with corners read off the computed
+    CIS (200 x 200 cells, 61 inputs).
 
     ``c_A`` in about [0.39, 0.90] at 345 K down to [0.15, 0.52] at 355 K, intersected with X.
     """

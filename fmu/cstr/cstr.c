@@ -10,7 +10,8 @@
  *
  * fmi2DoStep integrates with an adaptive Dormand-Prince 5(4) pair with error control (rtol, atol
  * are parameters). Fixed-step RK4 is not an option: once the reactor ignites inside one 0.1-min
- * step the system is stiff (eigenvalue about -730/min) and RK4 diverges (see DESIGN.md). The
+ * step the system is stiff (eigenvalue about -730/min) and RK4 diverges (at 0.1 and 0.05 min;
+ * with 10 substeps it blows up to ~1e40 for some (x, u) in the box, measured). The
  * explicit adaptive method stays stable by shrinking its step, and it starts every doStep from the
  * same deterministic initial step size, so the same (x, u) always gives the same bits.
  *
