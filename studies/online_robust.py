@@ -42,10 +42,10 @@ from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.disturbance import AdversarialDisturbance, UniformDisturbance
 from plantsim.envs import EnvConfig
-from plantsim.io import CorruptFileError, write_csv_atomic, write_json_atomic
+from plantsim.io import write_csv_atomic, write_json_atomic
 from studies.evaluation import EvalConfig, failure_rate
 from studies.offline_training import PRESETS, check_study_basics, load_preset, prepare_test_states
-from studies.online_stability import run_online
+from studies.online_stability import load_certified_set, run_online
 
 __all__ = ["PAPER", "OnlineRobustConfig", "add_cli", "main"]
 
@@ -158,18 +158,7 @@ def make_check(kind: str, region: Any, *, rebuild: bool = False) -> SafetyCheck:
 
 
 def _load_rcis(path: str) -> Any:
-    from plantsim.invariance import load_set
-
-    p = Path(path)
-    if not p.exists():
-        raise ConfigError(
-            f"set file {p.resolve()} does not exist; compute it with "
-            "`plantsim sets compute --robust`"
-        )
-    try:
-        return load_set(p, CSTR_SPEC, robust=True)
-    except (CorruptFileError, ValueError) as e:
-        raise ConfigError(f"set file {p} cannot be used as the RCIS: {e}") from e
+    return load_certified_set(path, robust=True)
 
 
 def _arms(cfg: OnlineRobustConfig) -> list[tuple[str, str]]:

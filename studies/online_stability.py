@@ -133,20 +133,31 @@ class OnlineStabilityConfig:
         return Path(self.out) / "offline-training" / preset / "runs" / "run-01-agent"
 
 
-def _load_cis(path: str) -> Any:
+def load_certified_set(path: str, *, robust: bool) -> Any:
+    """The CIS (``robust=False``) or RCIS set file with its backup table, for the CSTR.
+
+    Raises:
+        ConfigError: the file is missing (with the command that makes it), corrupt, for another
+            plant, or the wrong kind (an RCIS where the CIS is expected, or the reverse).
+    """
     from plantsim.invariance import load_set
 
     p = Path(path)
+    kind, cmd = (
+        ("RCIS", "plantsim sets compute --robust") if robust else ("CIS", "plantsim sets compute")
+    )
     if not p.exists():
-        raise ConfigError(
-            f"set file {p.resolve()} does not exist; compute it with `plantsim sets compute`"
-        )
+        raise ConfigError(f"set file {p.resolve()} does not exist; compute it with `{cmd}`")
     try:
-        return load_set(p, CSTR_SPEC, robust=False)
+        return load_set(p, CSTR_SPEC, robust=robust)
     except (CorruptFileError, ValueError) as e:
         raise ConfigError(
-            f"set file {p} cannot be used as the CIS of {CSTR_SPEC.name!r}: {e}"
+            f"set file {p} cannot be used as the {kind} of {CSTR_SPEC.name!r}: {e}"
         ) from e
+
+
+def _load_cis(path: str) -> Any:
+    return load_certified_set(path, robust=False)
 
 
 def _load_agent(cfg: OnlineStabilityConfig) -> CISPPO:
