@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent
+
+# A shell starts a background job with SIGINT ignored, and an ignored SIGINT is inherited by every
+# process it starts: then Ctrl-C can neither interrupt run-all or a sweep in-process nor stop the
+# processes they start, and the tests of exactly that fail for a reason that is not the code's.
+# Give the test session (and, through it, its subprocesses) Python's usual SIGINT handling.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session", autouse=True)
