@@ -17,7 +17,7 @@ GEN_DEPS := $(STAMP) fmu/build.py fmu/codegen.py fmu/generic/plant_fmu.c fmu/com
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml $(wildcard plantsim/*.c controllers/*.c)
+$(STAMP): pyproject.toml $(wildcard plantsim/*.c controllers/*.c controllers/*.h)
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
@@ -41,12 +41,13 @@ fmu-pythonfmu: $(PYFMU)
 
 fmu: $(FMU) $(GEN_FMU) $(VDV_FMU) $(PYFMU)
 
-# run-all runs, in order: sets compute --robust; the quick presets of offline-training,
+# run-all runs, in dependency order and independent ones side by side (one per core; JOBS=N to
+# change, JOBS=1 one after another): sets compute --robust; the quick presets of offline-training,
 # sampling-efficiency, online-stability, the RCIS agent (offline-training --runs 1 --set-file
 # results/sets/rcis.json --out results/robust), online-robust, timing, objectives; then the report
 demo: $(FMU)
 	$(VENV)/bin/plantsim demo
-	$(VENV)/bin/plantsim run-all --preset quick
+	$(VENV)/bin/plantsim run-all --preset quick$(if $(JOBS), --jobs $(JOBS))
 
 test: $(FMU)
 	$(VPY) -m pytest

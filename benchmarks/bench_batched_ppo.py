@@ -8,9 +8,14 @@ threads = 1), so steps/s is steps/s *per core*:
 
 * **CISPPO**: today's loop — SB3's ``PPO.learn`` on a 10-instance ``CISVecEnv``;
 * **batched S**: :class:`controllers.batched_ppo.BatchedPPO` with ``S`` seeds on one
-  ``CISVecEnv`` of ``10 S`` instances, for S = 1, 5, 10, 20, each with its networks in the C
-  kernels (``mlp="c"``, :mod:`controllers._mlp_fast`) and in batched torch products
-  (``mlp="torch"``), so the kernels' gain is a ratio measured in the same run.
+  ``CISVecEnv`` of ``10 S`` instances, for S = 1, 5, 10, 20, each with its networks in batched
+  torch products (``mlp="torch"``) and in the C kernels (``mlp="c"``,
+  :mod:`controllers._mlp_fast`) on every instruction-set path this CPU runs (``avx512``,
+  ``avx2``, ``generic``), so each path's gain over torch is a ratio measured in the same run.
+
+The header names the CPU, the paths it runs and what ``mlp="auto"`` (the default trainer) picks
+on it; the closing lines give the default trainer's ratio to CISPPO and each path's ratio to the
+torch products. ``--paths`` limits the C paths measured.
 
 Every variant trains the same number of episodes per seed (so all are measured at the same stage
 of training: the state-reset rate, which sets the env's cost, falls as agents learn), in
@@ -19,16 +24,18 @@ per second (all seeds together), its split into rollout and update, and the rati
 measured in the same run. It asserts nothing about time.
 
     python benchmarks/bench_batched_ppo.py [--episodes 200] [--quick] [--seeds 1 5 10 20]
-        [--set-file F]
+        [--paths avx2 generic] [--set-file F]
 
-``--quick`` trains 40 episodes per seed (``make bench`` size). The safe set is ``--set-file``,
-else ``results/sets/cis.json`` if it exists, else a stand-in band polytope (see
-``benchmarks/bench_training.py``).
+``--quick`` trains 20 episodes per seed at S = 1 and 10 only (the smoke-test size). The safe
+set is ``--set-file``, else ``results/sets/cis.json`` if it exists, else a stand-in band
+polytope (see ``benchmarks/bench_training.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -36,8 +43,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from controllers.batched_ppo import BatchedPPO, resolve_mlp
+from controllers.batched_ppo import BatchedPPO, _mlp_fast, default_mlp_path, resolve_mlp
 from controllers.ppo import CISPPO, PPOConfig, unchecked_distributions
+from plantsim import native
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
 from plantsim.fmu_plant import cstr_batch
@@ -87,9 +95,12 @@ class _SB3Run:
 
 
 class _BatchedRun:
-    def __init__(self, S: SafeSet, cfg: PPOConfig, n_seeds: int, mlp: str = "auto") -> None:
+    def __init__(
+        self, S: SafeSet, cfg: PPOConfig, n_seeds: int, mlp: str = "auto", path: str | None = None
+    ) -> None:
         venv = CISVecEnv(cstr_batch(n_seeds * cfg.n_envs), S, EnvConfig())
-        self.trainer = BatchedPPO(venv, CSTR_SPEC, cfg, list(range(n_seeds)), mlp=mlp)
+        seeds = list(range(n_seeds))
+        self.trainer = BatchedPPO(venv, CSTR_SPEC, cfg, seeds, mlp=mlp, mlp_path=path)
         self.steps = 0
 
     def run(self, episodes: int) -> None:
@@ -133,12 +144,26 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         help="seeds per batched trainer (default 1 5 10 20)",
     )
     ap.add_argument(
+        "--paths",
+        nargs="+",
+        help="the C kernels' paths to measure (default: every one this CPU runs)",
+    )
+    ap.add_argument(
         "--set-file", help="CIS set file (default results/sets/cis.json, else a stand-in band)"
     )
     args = ap.parse_args(argv)
     if any(k < 1 for k in args.seeds):
         ap.error(f"--seeds must be positive, got {args.seeds}")
-    episodes = 40 if args.quick else args.episodes
+    paths = list(_mlp_fast.paths()) if _mlp_fast is not None else []
+    if args.paths is not None:
+        bad = [p for p in args.paths if p not in paths]
+        if bad:
+            ap.error(f"--paths {' '.join(bad)}: this CPU runs {', '.join(paths) or 'none'}")
+        paths = args.paths
+    if args.quick:
+        episodes, args.seeds = 20, [1, 10]
+    else:
+        episodes = args.episodes
     cfg = PPOConfig(episodes=max(episodes, 10), seed=0)
     if episodes < cfg.n_envs or episodes % cfg.n_envs:
         ap.error(f"--episodes must be a positive multiple of n_envs = {cfg.n_envs}, got {episodes}")
@@ -150,10 +175,13 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     _BatchedRun(S, cfg, 2).run(cfg.n_envs)
 
     runs: dict[str, Any] = {"CISPPO": _SB3Run(S, cfg)}
-    mlps = ["c", "torch"] if resolve_mlp("auto", cfg.net_arch) == "c" else ["torch"]
+    variants = ["torch", *(f"c-{p}" for p in paths)]
+    auto = resolve_mlp("auto", cfg.net_arch)
+    default = f"c-{default_mlp_path()}" if auto == "c" else "torch"
     for k in args.seeds:
-        for mlp in mlps:  # the C kernels and batched torch products, side by side
-            runs[f"batched S={k} {mlp}"] = _BatchedRun(S, cfg, k, mlp)
+        for v in variants:  # batched torch products and each C path, side by side
+            mlp, path = ("torch", None) if v == "torch" else ("c", v[2:])
+            runs[f"batched S={k} {v}"] = _BatchedRun(S, cfg, k, mlp, path)
     chunk = cfg.n_envs * max(1, episodes // cfg.n_envs // 4)
     done = 0
     t_start = time.perf_counter()
@@ -167,9 +195,14 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     base = runs["CISPPO"].steps / runs["CISPPO"].seconds
     res: dict[str, dict[str, float]] = {}
     print(f"\nPPO training per core: {episodes} episodes per seed, paper hyperparameters, 1 thread")
+    print(f"CPU: {native.cpu_model()} ({platform.machine()}, {os.cpu_count()} cores)")
+    print(
+        f"C kernels' paths this CPU runs: {', '.join(paths) or 'none (extension not built)'}; "
+        f"the default trainer (mlp='auto') uses: {default}"
+    )
     print(f"safe set: {set_name}")
     print(
-        f"{'':20}{'seeds':>6}{'env-steps':>11}{'steps/s':>10}{'rollout s':>11}{'update s':>10}"
+        f"{'':24}{'seeds':>6}{'env-steps':>11}{'steps/s':>10}{'rollout s':>11}{'update s':>10}"
         f"{'us/step':>9}{'vs CISPPO':>11}"
     )
     for name, run in runs.items():
@@ -185,20 +218,22 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             "ratio": sps / base,
         }
         print(
-            f"{name:20}{seeds:>6}{run.steps:>11}{sps:>10.0f}{run.rollout:>11.2f}"
+            f"{name:24}{seeds:>6}{run.steps:>11}{sps:>10.0f}{run.rollout:>11.2f}"
             f"{run.seconds - run.rollout:>10.2f}{1e6 / sps:>9.1f}{sps / base:>10.2f}x"
         )
     top = max(args.seeds)
-    best = f"batched S={top} {mlps[0]}"
+    best = f"batched S={top} {default}"
     print(
-        f"ratio {best} / CISPPO per core: {res[best]['ratio']:.2f}x "
+        f"ratio default trainer ({best}) / CISPPO per core: {res[best]['ratio']:.2f}x "
         f"(target at S=20: >= 6x); wall {wall:.0f} s"
     )
-    if len(mlps) == 2:
-        for k in args.seeds:
-            c, t = res[f"batched S={k} c"], res[f"batched S={k} torch"]
+    for k in args.seeds:
+        t = res[f"batched S={k} torch"]
+        for v in variants[1:]:
+            c = res[f"batched S={k} {v}"]
             print(
-                f"S={k}: C kernels / torch products {c['steps_per_s'] / t['steps_per_s']:.2f}x "
+                f"S={k}: C kernels ({v[2:]}) / torch products "
+                f"{c['steps_per_s'] / t['steps_per_s']:.2f}x "
                 f"(update {t['update_s'] / c['update_s']:.2f}x, "
                 f"rollout {t['rollout_s'] / c['rollout_s']:.2f}x)"
             )

@@ -1,6 +1,7 @@
 """Benchmark of the derived interval Jacobian bounds (prints; asserts nothing about time).
 
-    python benchmarks/bench_intervals.py [--boxes N] [--repeats K] [--cis PRESET] [--robust]
+    python benchmarks/bench_intervals.py [--quick] [--boxes N] [--repeats K] [--cis PRESET]
+                                         [--robust]
 
 Measures, in one run on this machine:
 
@@ -8,7 +9,8 @@ Measures, in one run on this machine:
   (``plantsim.plants.CSTR.enclosure_model()``, interval evaluation of the Jacobian's SX graph)
   against the hand-derived ones (``plantsim.invariance.CSTREnclosureModel``, the baseline), on
   batches of ``N`` boxes (default 8192, the chunk size of the set computation), best of ``K``
-  repeats; and the same for the Van de Vusse reactor (no hand-derived baseline: absolute cost);
+  repeats (default 30; 10 with ``--quick``, the ``make bench`` size); and the same for the Van de
+  Vusse reactor (no hand-derived baseline: absolute cost);
 * with ``--cis PRESET`` (``quick``, ``default`` or ``paper`` of ``studies/presets/sets``): the
   inner cells of the CIS (with ``--robust`` also the RCIS) computed with both bounds on that grid,
   the fraction of the hand-derived cells the derived bounds keep, the cells only the derived
@@ -71,6 +73,7 @@ def bench_boxes(n: int, repeats: int) -> None:
         f"{'Van de Vusse derived':<34} {1e3 * t_v:>14.3f} {1e9 * t_v / n:>13.1f} "
         f"{t_v / t_hand:>6.2f}"
     )
+    print(f"ratio CSTR derived / hand-derived (baseline) = {t_der / t_hand:.2f}")
     print(
         f"(instructions: CSTR {derived.definition.interval_jacobian().n_instructions}, "
         f"Van de Vusse {vdv.definition.interval_jacobian().n_instructions})"
@@ -115,13 +118,16 @@ def bench_cis(preset: str, robust: bool) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--boxes", type=int, default=8192, help="boxes per batch")
-    parser.add_argument("--repeats", type=int, default=30, help="repeats (best is reported)")
+    parser.add_argument("--quick", action="store_true", help="10 repeats (make bench)")
+    parser.add_argument(
+        "--repeats", type=int, default=None, help="repeats, best is reported (default 30)"
+    )
     parser.add_argument(
         "--cis", choices=("quick", "default", "paper"), help="also compare CIS cells"
     )
     parser.add_argument("--robust", action="store_true", help="with --cis: also the RCIS")
     args = parser.parse_args(argv)
-    bench_boxes(args.boxes, args.repeats)
+    bench_boxes(args.boxes, args.repeats or (10 if args.quick else 30))
     if args.cis:
         bench_cis(args.cis, args.robust)
 

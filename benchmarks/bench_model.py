@@ -101,6 +101,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"{'method':<44} {'µs/step':>10} {'x baseline':>11}")
     for name, us in results.items():
         print(f"{name:<44} {us:>10.1f} {us / base:>11.2f}")
+    ratio = results["CasadiModel.step"] / base
+    print(f"ratio CasadiModel.step / numpy RK4 (baseline) = {ratio:.2f}")
     print("max |error| vs radau_step on these points:")
     print(f"  numpy RK4:   cA {err_rk4[0]:.2e} mol/L, T {err_rk4[1]:.2e} K")
     print(f"  CasadiModel: cA {err_model[0]:.2e} mol/L, T {err_model[1]:.2e} K")

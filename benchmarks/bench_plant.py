@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import importlib.util
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -58,13 +59,13 @@ def generated_cstr_fmu(tmp: str) -> Path:
     path = Path(env) if env else root / "build" / "fmu" / "CSTR_generated.fmu"
     if path.is_file():
         return path
-    from plantsim.plants import get_plant
-
-    spec = importlib.util.spec_from_file_location("_plantsim_fmu_codegen", root / "fmu/codegen.py")
-    assert spec is not None and spec.loader is not None
-    codegen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(codegen)
-    return codegen.build_plant_fmu(get_plant("cstr"), Path(tmp) / "CSTR_generated.fmu")
+    out = Path(tmp) / "CSTR_generated.fmu"
+    # fmu/build.py is a script, not a package module: run it as `make fmu` does
+    subprocess.run(
+        [sys.executable, str(root / "fmu" / "build.py"), "--plant", "cstr", "--out", str(out)],
+        check=True,
+    )
+    return out
 
 
 def bare_calls(plant: FMUPlant, x0s: np.ndarray, tcs: np.ndarray) -> Callable[[], None]:

@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> None:
         rate = pairs / t
         base = base or rate
         print(f"{n:>5} x {m:<5} {n_u:>6} {pairs:>10} {t:>9.2f} {rate:>10.0f} {rate / base:>6.2f}")
+    (n0, m0, _), (n, m, _) = rows[0], rows[-1]
+    print(f"ratio pairs/s {n} x {m} / {n0} x {m0} (baseline) = {rate / base:.2f}")
     if args.quick:
         return
 

@@ -724,6 +724,7 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_robust_fast",
     "The CSTR's worst-case checks row by row in C (see controllers/robust.py).", -1, methods,
+    NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__robust_fast(void) { return PyModule_Create(&module); }

@@ -17,12 +17,14 @@ nothing else may cost much: the MLP's backward is written out (``∂/∂W_k = h_
 no fresh multi-MB tensors, whose page faults cost as much as the arithmetic here; the gradient of
 the PPO loss w.r.t. the network outputs is written out too (:func:`_ppo_grads`, tested against
 autograd of SB3's loss), and Adam runs on one flat tensor (:class:`_Adam`, torch's arithmetic).
-The networks' forward and backward run in C by default (``mlp="c"``,
+The networks' forward and backward run in C where that is faster (``mlp="auto"``, the default;
 :mod:`controllers._mlp_fast`, for hidden sizes that are multiples of 16): each net in one sweep
 of register tiles with the bias, tanh or tanh' applied before a tile is stored, instead of a
-batched torch product plus separate passes over multi-MB arrays (measured in the same run at
-S = 1, 5, 10, 20: 1.20–1.29× the torch version's training steps/s, its update 1.27–1.39×).
-``mlp="torch"`` keeps the batched torch products.
+batched torch product plus separate passes over multi-MB arrays. The kernels are compiled once
+per vector-instruction path (``avx512``, ``avx2``, ``generic``) and the CPU picks the path at run
+time (:func:`default_mlp_path`); ``"auto"`` takes them only on the paths of
+:data:`C_FASTER_THAN_TORCH` (measured against torch in ``benchmarks/bench_batched_ppo.py``, figures
+in ``docs/performance.md``). ``mlp="torch"`` keeps the batched torch products.
 
 The algorithm is stable-baselines3's PPO (version 2.x, ``PPO.train`` and
 ``OnPolicyAlgorithm.collect_rollouts``) with :class:`controllers.ppo.CISPPO`'s preset, step by
@@ -78,6 +80,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import random
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -92,22 +95,35 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
 
 from controllers.ppo import CISPPO, PPOConfig, RewardNormalizer
+from plantsim import native
 from plantsim.config import ConfigError
 from plantsim.envs import scale_state, unscale_action
 from plantsim.spec import PlantSpec
 
-try:  # the stacked MLPs' forward and backward in C (controllers/_mlp_fast.c), built by pip
-    from controllers import _mlp_fast
-except ImportError:  # pragma: no cover - a source tree without the built extension
-    _mlp_fast = None
+# the stacked MLPs' forward and backward in C (controllers/_mlp_fast.c), built by pip (optional)
+_mlp_fast = native.optional("controllers._mlp_fast")
 
 MLP_BACKENDS = ("auto", "c", "torch")
 """How :class:`BatchedPPO` runs its networks: ``"c"`` the C kernels (hidden sizes multiples of
-16), ``"torch"`` batched torch products, ``"auto"`` C where it applies."""
+16), ``"torch"`` batched torch products, ``"auto"`` the C kernels where their instruction-set path
+is one of :data:`C_FASTER_THAN_TORCH` (and the sizes fit), else torch."""
+
+C_FASTER_THAN_TORCH = frozenset({"avx512", "avx2"})
+"""The C kernels' paths (``_mlp_fast.paths()``) on which they train faster than the batched torch
+products, by ``benchmarks/bench_batched_ppo.py`` (C and torch in the same run, on a CPU of each
+kind; the figures are in ``docs/performance.md``). ``"generic"`` (SSE2 / NEON, 4-float vectors)
+is not: on such a CPU ``mlp="auto"`` trains with torch."""
+
+MLP_PATH_ENV = "PLANTSIM_MLP_PATH"
+"""Environment variable naming the C kernels' path to use (one of ``_mlp_fast.paths()``) instead
+of the fastest this CPU runs: how the tests and the benchmark run every path a CPU has."""
 
 __all__ = [
+    "C_FASTER_THAN_TORCH",
     "MLP_BACKENDS",
+    "MLP_PATH_ENV",
     "BatchedPPO",
+    "default_mlp_path",
     "ConcatVecEnv",
     "Rollout",
     "compute_gae",
@@ -442,12 +458,20 @@ class _Stack:
     """
 
     def __init__(
-        self, S: int, n_x: int, hidden: Sequence[int], n_u: int, mlp: str = "torch"
+        self,
+        S: int,
+        n_x: int,
+        hidden: Sequence[int],
+        n_u: int,
+        mlp: str = "torch",
+        path: str | None = None,
     ) -> None:
         self.S, self.n_x, self.n_u = S, n_x, n_u
         self.hidden = tuple(hidden)
         self.mlp = mlp
         """``"c"``: forward and backward in :mod:`controllers._mlp_fast`; ``"torch"``."""
+        self.path = (path or default_mlp_path()) if mlp == "c" else None
+        """The C kernels' instruction-set path (``mlp="c"``), else ``None``."""
         sizes = [n_x, *hidden]
         L = len(hidden)
         shapes = [(2 * S, sizes[k], sizes[k + 1]) for k in range(L)]
@@ -499,7 +523,12 @@ class _Stack:
             order += [*self.gW, *self.gb, self.gWh, self.gbh, *buf.g]
             assert all(t.is_contiguous() and t.dtype == th.float32 for t in order)
             buf.plan = _mlp_fast.make(
-                (self.n_x, *self.hidden), self.n_u, S2, B, tuple(t.data_ptr() for t in order)
+                (self.n_x, *self.hidden),
+                self.n_u,
+                S2,
+                B,
+                tuple(t.data_ptr() for t in order),
+                self.path,
             )
         return buf
 
@@ -669,10 +698,13 @@ class BatchedPPO:
         spec: the plant spec (for exporting agents that act in physical units).
         config: hyperparameters shared by all agents; ``config.seed`` is ignored (``seeds``).
         seeds: one seed per agent (non-negative integers).
+        mlp: the networks' backend, one of :data:`MLP_BACKENDS` (see :func:`resolve_mlp`).
+        mlp_path: with the C kernels, their instruction-set path (one of those the CPU runs);
+            ``None``: :func:`default_mlp_path`.
 
     Raises:
-        ConfigError: no seeds, a negative or non-integer seed, or a ``venv`` of the wrong size
-            or spaces.
+        ConfigError: no seeds, a negative or non-integer seed, a ``venv`` of the wrong size
+            or spaces, or an ``mlp``/``mlp_path`` that cannot run here.
     """
 
     def __init__(
@@ -682,10 +714,19 @@ class BatchedPPO:
         config: PPOConfig,
         seeds: Sequence[int],
         mlp: str = "auto",
+        mlp_path: str | None = None,
     ) -> None:
         self.spec, self.config = spec, config
         self.mlp = resolve_mlp(mlp, config.net_arch)
         """The networks' backend in use, ``"c"`` or ``"torch"`` (see :data:`MLP_BACKENDS`)."""
+        if mlp_path is not None and _mlp_fast is not None and mlp_path not in _mlp_fast.paths():
+            runs = ", ".join(_mlp_fast.paths())
+            raise ConfigError(
+                f"mlp_path must be one of the paths this CPU runs ({runs}), got {mlp_path!r}"
+            )
+        self.mlp_path = (mlp_path or default_mlp_path()) if self.mlp == "c" else None
+        """The C kernels' instruction-set path with ``mlp="c"`` (``mlp_path``, else
+        :func:`default_mlp_path`), else ``None``."""
         self.seeds = [_check_seed(s) for s in seeds]
         if not self.seeds:
             raise ConfigError("BatchedPPO needs at least one seed, got none")
@@ -746,7 +787,7 @@ class BatchedPPO:
                 r.set_state(numpy_state)
                 self._gens.append(g)
                 self._perm_rngs.append(r)
-        self._net = _Stack(S, self.spec.n_x, hidden, self.spec.n_u, self.mlp)
+        self._net = _Stack(S, self.spec.n_x, hidden, self.spec.n_u, self.mlp, self.mlp_path)
         for j, sd in enumerate(states):
             self.set_policy_state(j, sd)
         # torch's Adam as SB3 builds it (eps 1e-5); elementwise, so one flat tensor = S optimizers
@@ -1217,8 +1258,33 @@ class BatchedPPO:
         return h.hexdigest()
 
 
+def default_mlp_path() -> str | None:
+    """The C kernels' instruction-set path in this process: :data:`MLP_PATH_ENV` if set, else
+    the fastest this CPU runs (``_mlp_fast.paths()[0]``); ``None`` without the extension.
+
+    Raises:
+        ConfigError: :data:`MLP_PATH_ENV` names a path this CPU does not run.
+    """
+    if _mlp_fast is None:
+        return None
+    paths = _mlp_fast.paths()
+    forced = os.environ.get(MLP_PATH_ENV, "").strip()
+    if not forced:
+        return paths[0]
+    if forced not in paths:
+        raise ConfigError(
+            f"{MLP_PATH_ENV}={forced!r} is not a path of the C kernels this CPU runs; "
+            f"it runs: {', '.join(paths)}"
+        )
+    return forced
+
+
 def resolve_mlp(mlp: str, net_arch: Sequence[int]) -> str:
     """The backend ``mlp`` (one of :data:`MLP_BACKENDS`) means for hidden sizes ``net_arch``.
+
+    ``"auto"`` is ``"c"`` only where the extension is built, the hidden sizes are multiples of
+    16 and the kernels' path (:func:`default_mlp_path`) is one of :data:`C_FASTER_THAN_TORCH`; else
+    ``"torch"`` (and, without the extension, one line on stderr says so).
 
     Raises:
         ConfigError: an unknown name, or ``"c"`` where it cannot run (the extension is not
@@ -1235,7 +1301,10 @@ def resolve_mlp(mlp: str, net_arch: Sequence[int]) -> str:
         )
         raise ConfigError(f"mlp='c' cannot run: {why}")
     if mlp == "auto":
-        return "c" if _mlp_fast is not None and fits else "torch"
+        if _mlp_fast is None:
+            native.note_fallback("controllers._mlp_fast")
+            return "torch"
+        return "c" if fits and default_mlp_path() in C_FASTER_THAN_TORCH else "torch"
     return mlp
 
 

@@ -50,6 +50,9 @@ The C code (``controllers/_robust_fast.c``, built by pip with the package) is a 
 transcription of the numpy reference for the paper's CSTR — the sound check's enclosure, the
 closed form, the DP5 sensitivity — and is tested against it row by row (margins to 1e-12,
 identical decisions, rejections and worst ``w``). Other models and shapes use the numpy code.
+The extension is optional (:mod:`plantsim.native`): where it was not built the checks run their
+numpy code with the same decisions (the first check says so once on stderr), and
+:class:`HybridLinearizer`, which has no numpy form, is refused with a :class:`SpecError`.
 
 Measured by ``benchmarks/bench_robust.py`` (10,000 cases, one row at a time as the supervisor
 asks; medians, p10 in brackets; the shared 2-core machine at a load average of ~4): the
@@ -84,6 +87,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controllers.safety import CasadiPredictor, FMUModel, Verdict, _ScaledFacets, as_batch
+from plantsim import native
 from plantsim.cstr import CSTRParameters, cstr_jacobian
 from plantsim.invariance import (
     DP_A,
@@ -100,10 +104,9 @@ from plantsim.plant import Plant
 from plantsim.sets import Polytope
 from plantsim.spec import Box, PlantSpec, SpecError
 
-try:  # the C transcription of the CSTR's checks (controllers/_robust_fast.c), built by pip
-    from controllers import _robust_fast
-except ImportError:  # pragma: no cover - a source tree without the built extension
-    _robust_fast = None
+# the C transcription of the CSTR's checks (controllers/_robust_fast.c), built by pip if it can
+# be (optional: without it every check runs its numpy code; plantsim.native)
+_robust_fast = native.optional("controllers._robust_fast")
 
 __all__ = [
     "AffineEnclosure",
@@ -431,6 +434,13 @@ def _is_c_cstr(spec: PlantSpec) -> bool:
     return _robust_fast is not None and (spec.n_x, spec.n_u, spec.n_w) == (2, 1, 2)
 
 
+def _c_applies(model: Any, spec: PlantSpec, widen: str) -> bool:
+    """Whether the sound check's C code is this check's (built or not): the paper's CSTR model,
+    the CSTR's shapes and the C code's widening."""
+    shapes = (spec.n_x, spec.n_u, spec.n_w) == (2, 1, 2)
+    return type(model) is CSTRSensitivityModel and shapes and widen == "all"
+
+
 def _c_model(
     params: CSTRParameters,
     spec: PlantSpec,
@@ -577,6 +587,8 @@ class ClosedFormCheck:
             if _robust_fast is not None and (self.spec.n_x, self.spec.n_w) == (2, 2)
             else None
         )
+        if self._c is None and (self.spec.n_x, self.spec.n_w) == (2, 2):
+            native.note_fallback("controllers._robust_fast")  # C would have applied: numpy
         self._hybrid = hybrid and self._c is not None
 
     def worst_case(self, pred: AffinePrediction) -> Verdict:
@@ -1321,7 +1333,7 @@ class SoundCheck:
         if widen not in WIDENINGS:
             raise SpecError(f"widen must be one of {', '.join(WIDENINGS)}, got {widen!r}")
         self.widen = widen
-        c_ok = type(model) is CSTRSensitivityModel and _is_c_cstr(self.spec) and widen == "all"
+        c_ok = _robust_fast is not None and _c_applies(model, self.spec, widen)
         if backend not in ("auto", "c", "numpy"):
             raise SpecError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
         if backend == "c" and not c_ok:
@@ -1332,6 +1344,8 @@ class SoundCheck:
                 + ("" if _robust_fast is not None else "; the extension is not built")
             )
         self.backend = "c" if (backend == "c" or (backend == "auto" and c_ok)) else "numpy"
+        if backend == "auto" and _robust_fast is None and _c_applies(model, self.spec, widen):
+            native.note_fallback("controllers._robust_fast")  # C would have applied: numpy
         self._c = (
             _c_model(model.params, self.spec, self.config, self._facets.A, self._facets.b)
             if self.backend == "c"

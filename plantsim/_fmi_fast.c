@@ -248,7 +248,7 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_fmi_fast",
     "Make the FMI calls of co-simulation steps and resets from C (see fmu_plant.py).", -1,
-    methods,
+    methods, NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__fmi_fast(void) { return PyModule_Create(&module); }

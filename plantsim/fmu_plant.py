@@ -21,6 +21,13 @@ rest (validation, error reporting, single-plant reset, snapshots) goes through c
 arbitrary state uses the standard sequence ``fmi2Reset`` → parameters → states → setup →
 initialize, because FMI allows setting states only before initialization completes.
 
+Pure path. The extension is optional (:mod:`plantsim.native`): where it was not built (or is
+hidden by ``PLANTSIM_NATIVE_DISABLE``) the same FMI calls, in the same order, on the same buffers,
+with the same status checks and errors, are made through ctypes — :meth:`FMUPlant.step` itself,
+and for the batch :class:`_PyFMIFast`, a transcription of ``_fmi_fast.c`` with its interface —
+so the states are bit for bit those of the C path, only each step costs more. The first plant
+built that way says so once on stderr.
+
 Errors. A non-OK status from the FMU raises :class:`FMUError` with the FMU's own log message (e.g.
 ``fmi2SetReal: Tc = nan is not finite``). After such an error the instance must be ``reset`` before
 the next step, because FMI leaves an instance's state undefined after an error.
@@ -58,7 +65,7 @@ from fmpy.fmi2 import (
 )
 from numpy.typing import ArrayLike, NDArray
 
-from plantsim import _fmi_fast
+from plantsim import native
 from plantsim.cstr import CSTR_FMU_PARAMETERS, CSTR_SPEC, CSTRParameters
 from plantsim.errors import PlantsimError
 from plantsim.spec import PlantSpec, SpecError
@@ -84,6 +91,189 @@ _RESET_CALLS = {
     8: "fmi2ExitInitializationMode",
 }
 _TRUE = ctypes.c_int(fmi2True)
+
+_fmi_fast = native.optional("plantsim._fmi_fast")
+"""The C stepper, or None where it was not built (then :class:`_PyFMIFast` does its work)."""
+
+
+_VOIDP = ctypes.c_void_p
+_ZERO_INT, _ONE_INT, _ZERO_REAL = ctypes.c_int(0), ctypes.c_int(1), fmi2Real(0.0)
+
+
+def _c_function(address: int) -> Any:
+    """The ``int``-returning C function at ``address``, without argtypes: called, as
+    :class:`_Instance`'s functions are, with ready-made ctypes objects of the C types of
+    ``_fmi_fast.c``'s typedefs (c_void_p, c_size_t, c_double, c_int), so no per-call conversion."""
+    f = ctypes.CFUNCTYPE(ctypes.c_int)(address)
+    f.argtypes = None
+    return f
+
+
+class _PyStepper:
+    """What ``_fmi_fast.make`` returns, in Python: the FMI functions, the components and the
+    buffers one stepper works on (from the same integer addresses; see ``_fmi_fast.c``)."""
+
+    def __init__(
+        self,
+        set_real: int | None,
+        do_step: int | None,
+        get_real: int | None,
+        components: int | None,
+        vr_in: int,
+        n_in: int,
+        vr_out: int,
+        n_out: int,
+        in_: int,
+        out: int,
+        steps: int,
+        status: int,
+        n: int,
+        dt: float,
+    ) -> None:
+        if not (set_real and do_step and get_real and components) or n < 1:
+            raise ValueError("make(): null function, component or n < 1")
+        self.set_real = _c_function(set_real)
+        self.do_step = _c_function(do_step)
+        self.get_real = _c_function(get_real)
+        self.components = [_VOIDP(c) for c in (_VOIDP * n).from_address(components)]
+        self.vr_in, self.n_in = _VOIDP(vr_in), ctypes.c_size_t(n_in)
+        self.vr_out, self.n_out = _VOIDP(vr_out), ctypes.c_size_t(n_out)
+        size = ctypes.sizeof(fmi2Real)
+        self.row_out = n_out * size  # bytes of one output row
+        self.in_rows = [_VOIDP(in_ + i * n_in * size) for i in range(n)]
+        self.out_rows = [_VOIDP(out + i * self.row_out) for i in range(n)]
+        self.steps = (ctypes.c_longlong * n).from_address(steps)
+        self.status = (ctypes.c_int * n).from_address(status)
+        self.n = int(n)
+        self.dt = float(dt)
+        self.dt_c = fmi2Real(self.dt)
+        self.t_c = fmi2Real(0.0)  # the current step's time, set before each fmi2DoStep
+        # bound by bind_reset (None until then)
+        self.reset: Any = None
+        self.setup_experiment: Any = None
+        self.enter_init: Any = None
+        self.exit_init: Any = None
+        self.vr_par, self.val_par, self.n_par = _VOIDP(0), _VOIDP(0), ctypes.c_size_t(0)
+
+    def step_one(self, i: int) -> int:
+        """One instance: setReal, doStep, getReal; the first status above fmi2Warning shifted by
+        the call (10 + status for setReal, 20 + for doStep, 30 + for getReal), else 0."""
+        c = self.components[i]
+        st = self.set_real(c, self.vr_in, self.n_in, self.in_rows[i])
+        if st > 1:
+            return 10 + st
+        t = self.t_c
+        t.value = self.steps[i] * self.dt  # (double)steps[i] * dt, as in C
+        st = self.do_step(c, t, self.dt_c, _ONE_INT)
+        if st > 1:
+            return 20 + st
+        st = self.get_real(c, self.vr_out, self.n_out, self.out_rows[i])
+        if st > 1:
+            return 30 + st
+        return 0
+
+    def reset_one(self, i: int, x0: int) -> int:
+        """Reset instance ``i`` to the ``n_out`` doubles at address ``x0`` (copied into its output
+        row first): the codes of ``_fmi_fast.c``'s ``reset_one`` (10 + status for fmi2SetReal,
+        40 + fmi2Reset, 60 + fmi2SetupExperiment, 70 + enter, 80 + exit initialization)."""
+        c = self.components[i]
+        x = self.out_rows[i]
+        ctypes.memmove(x, x0, self.row_out)
+        st = self.reset(c)
+        if st > 1:
+            return 40 + st
+        if self.n_par.value:
+            st = self.set_real(c, self.vr_par, self.n_par, self.val_par)
+            if st > 1:
+                return 10 + st
+        st = self.set_real(c, self.vr_out, self.n_out, x)
+        if st > 1:
+            return 10 + st
+        zero_i, zero_r = _ZERO_INT, _ZERO_REAL  # no tolerance, t = 0, no stop time
+        st = self.setup_experiment(c, zero_i, zero_r, zero_r, zero_i, zero_r)
+        if st > 1:
+            return 60 + st
+        st = self.enter_init(c)
+        if st > 1:
+            return 70 + st
+        st = self.exit_init(c)
+        if st > 1:
+            return 80 + st
+        return 0
+
+
+class _PyFMIFast:
+    """:mod:`plantsim._fmi_fast` in Python, for where it is not built: the same five functions
+    with the same arguments (integer addresses), FMI calls, return codes and errors, made through
+    ctypes one instance at a time."""
+
+    make = _PyStepper
+
+    @staticmethod
+    def step(s: _PyStepper, i: int) -> int:
+        """The code of stepping instance ``i`` (0 if it succeeded)."""
+        if not 0 <= i < s.n:
+            raise IndexError("instance index out of range")
+        return s.step_one(i)
+
+    @staticmethod
+    def step_all(s: _PyStepper) -> int:
+        """Step every instance, whatever happens to the others; the number that failed (each
+        one's code in the status buffer)."""
+        failed = 0
+        status = s.status
+        for i in range(s.n):
+            code = status[i] = s.step_one(i)
+            failed += code != 0
+        return failed
+
+    @staticmethod
+    def bind_reset(
+        s: _PyStepper,
+        reset: int | None,
+        setup_experiment: int | None,
+        enter_init: int | None,
+        exit_init: int | None,
+        vr_par: int,
+        val_par: int,
+        n_par: int,
+    ) -> None:
+        """Bind the functions and parameters of :meth:`reset_some` (``vr_par``, ``val_par`` may
+        be 0 when ``n_par`` is 0)."""
+        if (
+            not (reset and setup_experiment and enter_init and exit_init)
+            or n_par < 0
+            or (n_par and not (vr_par and val_par))
+        ):
+            raise ValueError("bind_reset(): null function or parameter buffer")
+        s.reset = _c_function(reset)
+        s.setup_experiment = _c_function(setup_experiment)
+        s.enter_init = _c_function(enter_init)
+        s.exit_init = _c_function(exit_init)
+        s.vr_par, s.val_par, s.n_par = _VOIDP(vr_par), _VOIDP(val_par), ctypes.c_size_t(n_par)
+
+    @staticmethod
+    def reset_some(s: _PyStepper, index: int, k: int, x0: int) -> tuple[int, int]:
+        """Reset instances ``index[0..k-1]`` (int64 at that address) in order to the rows of
+        ``x0`` (k * n_out doubles), stopping at the first failure: ``(position, code)``, or
+        ``(-1, 0)`` if all succeed."""
+        if s.reset is None:
+            raise RuntimeError("reset_some(): call bind_reset first")
+        if k < 0 or (k > 0 and not (index and x0)):
+            raise ValueError("reset_some(): k < 0 or null index / x0")
+        rows = list((ctypes.c_longlong * k).from_address(index)) if k else []
+        for i in rows:
+            if i < 0 or i >= s.n:
+                raise IndexError(f"reset_some(): instance index {i} out of range")
+        for p, i in enumerate(rows):
+            code = s.reset_one(i, x0 + p * s.row_out)
+            if code:
+                return p, code
+        return -1, 0
+
+
+_FMI: Any = _fmi_fast if _fmi_fast is not None else _PyFMIFast
+"""Who makes the FMI calls of the batch's steps and resets: the C extension or its transcription."""
 
 
 class FMUError(PlantsimError, RuntimeError):
@@ -328,6 +518,8 @@ class _Common:
         self.spec = spec
         lib = _FMULibrary(path)
         self._lib = lib
+        if _fmi_fast is None:  # the first plant on the pure path says so, once per process
+            native.note_fallback("plantsim._fmi_fast")
         # the FMU parameters that take x0 at reset instead of the states (a binding's
         # initial_state "parameters"), and what a binding applied (plantsim.binding)
         self._x0_params: list[_Variable] | None = None
@@ -391,7 +583,8 @@ class _Common:
         return self._lib.path
 
     def _make_stepper(self, insts: list[_Instance], in_buf: Any, out_buf: Any, steps: Any) -> Any:
-        """Bind the C stepper (plantsim._fmi_fast) to these instances and buffers.
+        """Bind the stepper (plantsim._fmi_fast, or its Python transcription) to these
+        instances and buffers.
 
         The ctypes objects passed here are kept alive by ``self`` for as long as the stepper is.
         """
@@ -400,7 +593,7 @@ class _Common:
         first = insts[0]
         self._comps = (ctypes.c_void_p * len(insts))(*[i.component for i in insts])
         self._status = (ctypes.c_int * len(insts))()
-        return _fmi_fast.make(
+        return _FMI.make(
             fn(first.set_real, ctypes.c_void_p).value,
             fn(first.do_step, ctypes.c_void_p).value,
             fn(first.get_real, ctypes.c_void_p).value,
@@ -528,7 +721,8 @@ class FMUPlant(_Common):
         self._clock = (ctypes.c_longlong * 1)()  # read by the C stepper
         self._broken = [True]
         self._finalizer = weakref.finalize(self, self._inst.free)
-        self.step = self._fast_step()  # type: ignore[method-assign]
+        if _fmi_fast is not None:  # else the full step below is the pure path: the same calls
+            self.step = self._fast_step()  # type: ignore[method-assign]
         if x0 is None:
             x0 = self._default_x0()
         self.reset(x0)
@@ -568,7 +762,9 @@ class FMUPlant(_Common):
         :class:`FMUError` naming the variable; after that the plant must be reset.
         """
         # This is the hot path of RL training: everything is prepared in __init__ so that a step
-        # is three FMI calls, a few element stores into ctypes buffers and one small copy.
+        # is three FMI calls, a few element stores into ctypes buffers and one small copy. With
+        # the C extension the common case runs in _fast_step (which comes here for anything
+        # else); without it this is the pure path, making the C stepper's calls in its order.
         if self._broken[0]:
             raise FMUError("the plant is in an undefined state after an FMU error; call reset()")
         buf = self._in_buf
@@ -598,6 +794,10 @@ class FMUPlant(_Common):
         t_c = self._t_c
         t_c.value = self._clock[0] * self._dt
         status = self._do_step(comp, t_c, self._dt_c, _TRUE)
+        if w is not None:  # w acts for this step only (as in _fast_step, even if it failed)
+            nominal = self._nominal_list
+            for j in range(self._nw):
+                buf[nu + j] = nominal[j]
         if status > 1:
             self._broken[0] = True
             raise self._inst.fail("fmi2DoStep", status)
@@ -605,10 +805,6 @@ class FMUPlant(_Common):
         if status > 1:
             self._broken[0] = True
             raise self._inst.fail("fmi2GetReal", status)
-        if w is not None:  # w acts for this step only
-            nominal = self._nominal_list
-            for j in range(self._nw):
-                buf[nu + j] = nominal[j]
         self._clock[0] += 1
         return self._x.copy()
 
@@ -623,6 +819,7 @@ class FMUPlant(_Common):
         slow = FMUPlant.step.__get__(self)  # a cycle, which the garbage collector frees
         buf, nu, x, clock, broken = self._in_buf, self._nu, self._x, self._clock, self._broken
         cap = self._make_stepper([self._inst], self._in_buf, self._x_buf, self._clock)
+        assert _fmi_fast is not None  # only built with the extension (see __init__)
         c_step, fail = _fmi_fast.step, self._inst.fail
         calls = {2: "fmi2DoStep", 3: "fmi2GetReal"}
 
@@ -688,7 +885,8 @@ class FMUPlantBatch(_Common):
     """``n`` independent instances of one FMU stepped together (a ``BatchPlant``).
 
     Inputs and outputs travel through one contiguous buffer each, filled and read by numpy in one
-    operation; the per-step Python work is the three FMI calls per instance.
+    operation; one call then makes the three FMI calls of every instance (from C, or one instance
+    at a time through ctypes where :mod:`plantsim._fmi_fast` is not built).
 
     Args:
         path: the ``.fmu`` file.
@@ -741,8 +939,8 @@ class FMUPlantBatch(_Common):
         return self._k * self._dt
 
     def _bind_reset(self, inst: _Instance) -> None:
-        """Give the C stepper the reset sequence of :meth:`_Common._initialize` (same library,
-        so the same function addresses for every instance)."""
+        """Give the stepper the reset sequence of :meth:`_Common._initialize` (same library, so
+        the same function addresses for every instance)."""
         raw = ctypes.CDLL(inst.slave.dll._name)
 
         def addr(name: str) -> int | None:
@@ -756,7 +954,7 @@ class FMUPlantBatch(_Common):
             nx = self.spec.n_x
             self._x0_scratch = (fmi2Real * (self.n * nx))()
             first = self._insts[0]
-            self._reset_stepper = _fmi_fast.make(
+            self._reset_stepper = _FMI.make(
                 ctypes.cast(first.set_real, ctypes.c_void_p).value,
                 ctypes.cast(first.do_step, ctypes.c_void_p).value,
                 ctypes.cast(first.get_real, ctypes.c_void_p).value,
@@ -772,7 +970,7 @@ class FMUPlantBatch(_Common):
                 self.n,
                 self._dt,
             )
-        _fmi_fast.bind_reset(
+        _FMI.bind_reset(
             self._reset_stepper,
             addr("fmi2Reset"),
             addr("fmi2SetupExperiment"),
@@ -787,10 +985,10 @@ class FMUPlantBatch(_Common):
         """Reset all instances to ``x0`` ``(n, n_x)``, or those in ``index`` to ``(k, n_x)``.
 
         Each instance gets ``fmi2Reset`` → parameters → state → setup → initialize, made from C
-        for all of them in one call, in the order of ``index`` (a repeated index ends with its
-        last row). The same as resetting them one by one, errors included: the instances before
-        a rejected state are reset, the rejected one is left needing a reset, the rest are not
-        touched.
+        for all of them in one call (through ctypes where the extension is not built), in the
+        order of ``index`` (a repeated index ends with its last row). The same as resetting them
+        one by one, errors included: the instances before a rejected state are reset, the
+        rejected one is left needing a reset, the rest are not touched.
 
         Raises:
             SpecError: ``x0`` has the wrong shape, or a row is not finite.
@@ -810,9 +1008,7 @@ class FMUPlantBatch(_Common):
         finite = np.isfinite(x0a).all(axis=1)
         k = len(idx) if finite.all() else int(np.argmin(finite))  # rows before the first bad one
         if k:
-            pos, code = _fmi_fast.reset_some(
-                self._reset_stepper, idx.ctypes.data, k, x0a.ctypes.data
-            )
+            pos, code = _FMI.reset_some(self._reset_stepper, idx.ctypes.data, k, x0a.ctypes.data)
             done = idx[:k] if pos < 0 else idx[:pos]
             self._k[done] = 0
             self._broken[done] = False
@@ -860,7 +1056,7 @@ class FMUPlantBatch(_Common):
         else:
             self._IN[:, nu:] = self.disturbance_nominal + np.asarray(w, dtype=np.float64)
         failures: list[str] = []
-        if _fmi_fast.step_all(self._stepper):  # every instance steps on its own
+        if _FMI.step_all(self._stepper):  # every instance steps on its own
             names = {1: "fmi2SetReal", 2: "fmi2DoStep", 3: "fmi2GetReal"}
             for i, code in enumerate(self._status):
                 if code:  # the failing instance needs a reset; the others went on

@@ -8,7 +8,9 @@ the command line) into a :class:`ResolvedPlant`, which makes everything that mus
 - the **model** (:meth:`ResolvedPlant.model`, the CasADi one-step map) and the **set model**
   (:meth:`ResolvedPlant.enclosure_model`, for invariant sets),
 - the **provenance** every result file records (:meth:`ResolvedPlant.provenance`): plant name,
-  FMU path and SHA-256, the parameters the model uses, the ones written into the FMU, model hash.
+  FMU path and SHA-256, the parameters the model uses, the ones written into the FMU, model hash,
+  and the software the result was made with (:func:`software_provenance`: Python and library
+  versions, which C extensions are built and the network kernels' instruction-set paths).
 
 Parameters. The FMU's own start values are the truth: the model takes every parameter the FMU
 declares from its model description, and only the values the user overrides
@@ -36,7 +38,55 @@ from typing import Any
 
 from plantsim.config import ConfigError
 
-__all__ = ["PlantConfig", "ResolvedPlant", "resolve_plant", "file_sha256", "check_set_for"]
+__all__ = [
+    "LIBRARIES",
+    "PlantConfig",
+    "ResolvedPlant",
+    "resolve_plant",
+    "file_sha256",
+    "check_set_for",
+    "software_provenance",
+]
+
+LIBRARIES = (
+    "numpy",
+    "torch",
+    "stable-baselines3",
+    "gymnasium",
+    "fmpy",
+    "casadi",
+    "pyomo",
+    "highspy",
+)
+"""The distributions whose versions :func:`software_provenance` records (beside Python's)."""
+
+
+def software_provenance() -> dict[str, Any]:
+    """What every result file records about the software it was made with (JSON-ready).
+
+    ``versions``: Python, plantsim and each of :data:`LIBRARIES` (from the installed
+    distributions' metadata, so nothing heavy is imported; ``None`` for one not installed);
+    ``native``: :func:`plantsim.native.status` (which C extensions are built, the network
+    kernels' instruction-set paths).
+
+    Example:
+        >>> s = software_provenance()
+        >>> sorted(s) == ["native", "versions"] and s["versions"]["python"].count(".") == 2
+        True
+    """
+    import platform
+    from importlib import metadata
+
+    from plantsim import __version__, native
+
+    versions: dict[str, str | None] = {"python": platform.python_version(), "plantsim": __version__}
+    for name in LIBRARIES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {"versions": versions, "native": native.status()}
+
 
 _REPO = Path(__file__).resolve().parent.parent
 
@@ -306,7 +356,8 @@ class ResolvedPlant:
         return self.definition.enclosure_model()
 
     def provenance(self) -> dict[str, Any]:
-        """What every result file records about the plant (JSON-ready)."""
+        """What every result file records about the plant (JSON-ready), and under
+        ``"software"`` the software it was made with (:func:`software_provenance`)."""
         return {
             "name": self.name,
             "fmu": str(self.fmu_path),
@@ -316,6 +367,7 @@ class ResolvedPlant:
             "fmu_overrides": dict(self.fmu_overrides),
             "model_hash": self.definition.model_hash(),
             "set_model": self.enclosure_model().to_dict(),
+            "software": software_provenance(),
         } | (
             {}
             if self.binding is None

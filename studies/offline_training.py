@@ -317,6 +317,7 @@ def train_and_evaluate_group(
                 "seed": int(s),
                 "seeds_trained_together": [int(x) for x in seeds],
                 "mlp": trainer.mlp,
+                "mlp_path": trainer.mlp_path,
             }
             for j, s in enumerate(seeds)
         ]

@@ -76,6 +76,8 @@ needs_c = pytest.mark.skipif(
     batched_ppo._mlp_fast is None, reason="controllers._mlp_fast is not built (pip install -e .)"
 )
 MLPS = [pytest.param("c", marks=needs_c), "torch"]
+# every instruction-set path of the C kernels this CPU runs (the generic one always)
+C_PATHS = list(batched_ppo._mlp_fast.paths()) if batched_ppo._mlp_fast is not None else []
 
 
 def _max_diff(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> float:
@@ -545,12 +547,13 @@ def test_snapshots_of_concatenated_envs_and_their_errors() -> None:
         (2, 9, (80, 64), 2),  # a 64 + 16 column split, two inputs (value head rows 1: zero)
     ],
 )
+@pytest.mark.parametrize("path", C_PATHS)
 def test_c_kernels_equal_the_torch_stack_to_rounding(
-    S: int, B: int, hidden: tuple[int, ...], n_u: int
+    S: int, B: int, hidden: tuple[int, ...], n_u: int, path: str
 ) -> None:
     nets = {}
     for mlp in ("torch", "c"):
-        net = _Stack(S, 2, hidden, n_u, mlp)
+        net = _Stack(S, 2, hidden, n_u, mlp, path if mlp == "c" else None)
         th.manual_seed(0)
         net.flat.normal_(0.0, 0.3)  # weights large enough that tanh saturates somewhere
         nets[mlp] = net
@@ -572,6 +575,45 @@ def test_c_kernels_equal_the_torch_stack_to_rounding(
     # a one-off batch size (cache=False) gets its own plan, same numbers
     again = nets["c"].forward(obs, cache=False)[0]
     assert th.equal(again, m_c)
+    assert batched_ppo._mlp_fast.path_of(nets["c"]._last.plan) == path
+
+
+@needs_c
+@pytest.mark.parametrize("path", C_PATHS)
+def test_each_c_path_trains_seeds_together_as_apart(
+    path: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # bit for bit holds within one path (one binary, one instruction set)
+    monkeypatch.setenv(batched_ppo.MLP_PATH_ENV, path)
+    together = _trainer([3, 4], mlp="c")
+    assert together.mlp_path == path
+    scores = together.train(4)
+    alone = _trainer([4], mlp="c")
+    assert alone.train(4)[0] == scores[1]
+    assert alone.parameters_digest(0) == together.parameters_digest(1)
+
+
+@needs_c
+def test_c_paths_are_chosen_from_the_cpu(monkeypatch: pytest.MonkeyPatch) -> None:
+    paths = batched_ppo._mlp_fast.paths()
+    assert paths[-1] == "generic" and set(paths) <= {"avx512", "avx2", "generic"}
+    monkeypatch.delenv(batched_ppo.MLP_PATH_ENV, raising=False)
+    assert batched_ppo.default_mlp_path() == paths[0]  # the fastest this CPU runs
+    # auto takes the C kernels only on a path known to beat torch
+    want = "c" if paths[0] in batched_ppo.C_FASTER_THAN_TORCH else "torch"
+    assert resolve_mlp("auto", (64, 64)) == want
+    monkeypatch.setenv(batched_ppo.MLP_PATH_ENV, "generic")
+    assert batched_ppo.default_mlp_path() == "generic"
+    assert resolve_mlp("auto", (64, 64)) == "torch"  # generic is slower than torch
+    assert resolve_mlp("c", (64, 64)) == "c"  # asked for explicitly, it runs
+    monkeypatch.setenv(batched_ppo.MLP_PATH_ENV, "sse9")
+    with pytest.raises(ConfigError, match="PLANTSIM_MLP_PATH='sse9' is not a path"):
+        batched_ppo.default_mlp_path()
+    with pytest.raises(ValueError, match="unknown C kernels' path 'sse9'; built: "):
+        _Stack(1, 2, (16,), 1, "c", "sse9").forward(th.zeros(1, 3, 2))
+    for missing in {"avx512", "avx2"} - set(paths):  # built, but this CPU cannot run it
+        with pytest.raises(ValueError, match=f"path '{missing}' needs instructions this CPU"):
+            _Stack(1, 2, (16,), 1, "c", missing).forward(th.zeros(1, 3, 2))
 
 
 @needs_c
@@ -587,7 +629,7 @@ def test_mlp_backend_choice() -> None:
     assert resolve_mlp("torch", (64, 64)) == "torch"
     assert resolve_mlp("auto", (16, 8)) == "torch"  # 8 is not a multiple of 16
     if batched_ppo._mlp_fast is not None:
-        assert resolve_mlp("auto", (64, 64)) == "c" == resolve_mlp("c", (32,))
+        assert resolve_mlp("c", (32,)) == "c"
     with pytest.raises(ConfigError, match="net_arch \\(16, 8\\) has a hidden size"):
         resolve_mlp("c", (16, 8))
     with pytest.raises(ConfigError, match="mlp must be one of auto, c, torch, got 'gpu'"):

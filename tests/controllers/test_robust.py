@@ -15,6 +15,7 @@ import json
 import numpy as np
 import pytest
 
+from controllers import robust
 from controllers.robust import (
     AffinePrediction,
     CasadiLinearizer,
@@ -33,6 +34,11 @@ from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, comput
 from plantsim.model import cstr_model
 from plantsim.sets import Polytope
 from plantsim.spec import Box, SpecError
+
+needs_c = pytest.mark.skipif(
+    robust._robust_fast is None,
+    reason="controllers._robust_fast is not built (or hidden by PLANTSIM_NATIVE_DISABLE)",
+)
 
 QUICK = CISConfig(n_cells=(64, 64), n_inputs=(21,), substeps=4, outer=False)
 QUICK_FIT = FitConfig(n_directions=16, regrow_steps=1)
@@ -289,6 +295,7 @@ def _mixed_cases(region: Polytope, n: int, seed: int) -> tuple[np.ndarray, np.nd
     return X, CSTR_SPEC.U.sample(rng, n)
 
 
+@needs_c
 def test_c_sound_check_equals_the_numpy_reference(region: Polytope) -> None:
     fast, ref = SoundCheck(region), SoundCheck(region, backend="numpy")
     assert fast.backend == "c" and ref.backend == "numpy"
@@ -315,6 +322,7 @@ def test_c_sound_check_equals_the_numpy_reference(region: Polytope) -> None:
     assert one.margin[0] == v.margin[0] and one.safe.shape == (1,)
 
 
+@needs_c
 def test_c_closed_form_equals_the_numpy_reference(region: Polytope, lin: FMULinearizer) -> None:
     X, U = _mixed_cases(region, 300, seed=12)
     X = np.clip(X, CSTR_SPEC.X.lo, CSTR_SPEC.X.hi)  # the FMU accepts states in X only
@@ -331,6 +339,7 @@ def test_c_closed_form_equals_the_numpy_reference(region: Polytope, lin: FMULine
         np.testing.assert_allclose(vi.x_pred[0], pred.at(w)[i], rtol=0, atol=1e-12)
 
 
+@needs_c
 def test_hybrid_linearizer_is_the_plant_step_plus_an_accurate_sensitivity(cases) -> None:
     X, U = cases[0][:40], cases[1][:40]
     hyb = HybridLinearizer(cstr_plant())
@@ -351,6 +360,7 @@ def test_hybrid_linearizer_is_the_plant_step_plus_an_accurate_sensitivity(cases)
     assert d["substeps"] == 10 and d["tolerance"] == 1e-9
 
 
+@needs_c
 def test_closed_form_fused_one_row_path_equals_linearize_then_solve(
     region: Polytope, cases
 ) -> None:
@@ -365,6 +375,7 @@ def test_closed_form_fused_one_row_path_equals_linearize_then_solve(
         np.testing.assert_allclose(v.x_pred[0], batch.x_pred[i], rtol=0, atol=1e-12)
 
 
+@needs_c
 @pytest.mark.slow
 def test_milp_and_closed_form_agree_on_10000_cases(region: Polytope) -> None:
     """The issue's criterion: MILP == closed form to 1e-6 with identical decisions, on 10,000

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from fmpy import simulate_fmu
 
+from plantsim import native
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
 from plantsim.fmu_plant import (
     FMUError,
@@ -195,6 +196,10 @@ def test_batch_reset_rejects_bad_states_as_resetting_one_by_one() -> None:
     assert batch.reset(np.zeros((0, 2)), index=[]).shape == (0, 2)
 
 
+@pytest.mark.skipif(
+    native.optional("plantsim._fmi_fast") is None,
+    reason="plantsim._fmi_fast is not built (or hidden by PLANTSIM_NATIVE_DISABLE)",
+)
 def test_c_reset_guards_its_arguments() -> None:
     from plantsim import _fmi_fast
 

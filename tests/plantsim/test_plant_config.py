@@ -81,6 +81,44 @@ def test_provenance_names_plant_fmu_parameters_and_hash(fmus: dict[str, Path]) -
     assert prov["set_model"]["params"]["UA"] == 40_000.0
 
 
+def test_provenance_records_the_library_versions_and_the_c_extensions() -> None:
+    import json
+    import platform
+    from importlib import metadata
+
+    from plantsim import native
+    from plantsim.plant_config import LIBRARIES, software_provenance
+
+    sw = resolve_plant().provenance()["software"]
+    assert sw == software_provenance() and json.loads(json.dumps(sw)) == sw  # JSON-ready
+    versions = sw["versions"]
+    assert versions["python"] == platform.python_version()
+    for name in ("numpy", "torch", "stable-baselines3", "gymnasium", "fmpy", "casadi", "pyomo",
+                 "highspy"):  # fmt: skip
+        assert name in LIBRARIES and versions[name] == metadata.version(name)
+    assert sw["native"] == native.status()
+    assert set(sw["native"]["extensions"]) == set(native.EXTENSIONS)
+
+
+def test_a_library_that_is_not_installed_is_recorded_as_none(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from importlib import metadata
+
+    from plantsim import plant_config
+
+    real = metadata.version
+
+    def version(name: str) -> str:
+        if name == "highspy":
+            raise metadata.PackageNotFoundError(name)
+        return real(name)
+
+    monkeypatch.setattr(metadata, "version", version)
+    versions = plant_config.software_provenance()["versions"]
+    assert versions["highspy"] is None and versions["numpy"] == real("numpy")
+
+
 def test_a_set_for_other_parameters_or_kind_is_refused_with_the_difference_named(
     fmus: dict[str, Path],
 ) -> None:
