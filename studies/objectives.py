@@ -4,7 +4,9 @@ Agents are trained offline on the RCIS ``R_r`` (initial states, reward, reset: t
 setup) with ``r1`` replaced by an objective of :mod:`plantsim.objectives` — by default the
 paper's three: ``regular`` (eq. 28's constant), ``economic`` (``l_e = 100 (1 - c_A) V``) and
 ``economic-zone`` (``l_e + l_z``, zone 348-352 K). Each then runs online under the robust Safety
-Supervisor (closed-form worst-case check, which takes the paper's MILP's decisions — tested) from
+Supervisor (by default the sound worst-case check, the one whose "stays in R_r" is a guarantee;
+``check = "closed-form"`` is the paper's linearized method, the MILP's decisions — tested —, which
+can rate an input safe that a true worst-case w pushes out of R_r) from
 the same ``episodes`` initial states in ``R_r`` with the same uniform disturbance sequences
 (paired), learning online with its own objective. The economic MPC
 (:class:`controllers.mpc.EconomicMPC`) runs on the same episodes, alone (nominal constraints, as
@@ -125,8 +127,9 @@ class ObjectivesConfig:
     """Seed of the online initial states (uniform in R_r)."""
     disturbance_seed: int = 7
     """Seed of the uniform disturbance sequences (episode ``e`` uses ``[seed, e]``)."""
-    check: str = "closed-form"
-    """The supervisor's worst-case check (see :mod:`studies.online_robust`)."""
+    check: str = "sound"
+    """The supervisor's worst-case check (see :mod:`studies.online_robust`): ``"sound"`` (the
+    guarantee), or the paper's linearized ``"closed-form"`` / ``"milp"`` (not a guarantee)."""
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     """Algorithm 2 and its online update."""
     mpc: bool = True

@@ -12,9 +12,15 @@ while a disturbance acts (the CSTR: on ``(c_Af, T_f)``). One *arm* per pair (che
   ``x̂'(w = 0) ∈ R_r``); the ``milp`` arm runs ``milp_episodes`` episodes (milliseconds of
   HiGHS per check: 2×10⁶ checks would take hours), the others ``episodes`` — the sound check
   included, since its C transcription costs ~10 µs per check;
-* disturbances: ``uniform`` (``w_k`` uniform in ``W`` each step, paper Sec. 6.2; the same
-  seeded sequence in every arm) and ``adversarial`` (each step the ``w`` the closed-form check
-  calls worst for the applied input).
+* disturbances (:data:`DISTURBANCE_NOTES`): ``uniform`` (``w_k`` uniform in ``W`` each step,
+  paper Sec. 6.2; the same seeded sequence in every arm), ``adversarial`` (each step the ``w``
+  the closed-form check's *linearization* calls worst for the applied input, in every arm) and
+  ``worst`` (beyond the paper: each step the ``w`` in ``W`` that minimizes the next state's
+  margin to ``R_r`` under the plant's own FMU for the applied input — W's corners, a grid and a
+  pattern search, :class:`~plantsim.disturbance.WorstCaseDisturbance` with ``worst``'s
+  settings — the plant's worst case, which the linearized checks can misjudge near ``R_r``'s
+  boundary). The ``milp`` arm runs ``uniform`` and ``worst`` (its adversarial ``w`` is the
+  closed form's).
 
 Each arm starts from the same offline agent and the same initial states in ``R_r``, learns
 online, and counts the episodes that leave ``R_r`` from the plant's trajectories. The cost of
@@ -51,16 +57,22 @@ import argparse
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from controllers.ppo import CISPPO
-from controllers.safety import FMUModel, NominalCheck, SafetyCheck
+from controllers.safety import FMUModel, NominalCheck, SafetyCheck, scaled_margin
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict, to_dict
-from plantsim.disturbance import AdversarialDisturbance, UniformDisturbance
+from plantsim.disturbance import (
+    AdversarialDisturbance,
+    UniformDisturbance,
+    WorstCaseConfig,
+    WorstCaseDisturbance,
+)
 from plantsim.envs import EnvConfig
 from plantsim.io import write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
@@ -82,6 +94,7 @@ from studies.evaluation import EvalConfig, failure_rate
 from studies.online_stability import run_online
 
 __all__ = [
+    "DISTURBANCE_NOTES",
     "PAPER",
     "OnlineRobustConfig",
     "add_cli",
@@ -95,7 +108,19 @@ __all__ = [
 
 STUDY = "online-robust"
 CHECKS = ("sound", "closed-form", "milp", "nominal")
-DISTURBANCES = ("uniform", "adversarial")
+DISTURBANCES = ("uniform", "adversarial", "worst")
+DISTURBANCE_NOTES = {
+    "uniform": "w_k uniform in W each step (paper Sec. 6.2), the same seeded draws in every arm",
+    "adversarial": (
+        "each step the w the closed-form check's linearization calls worst for the applied input "
+        "(the linearized worst case, the same adversary in every arm; not the plant's)"
+    ),
+    "worst": (
+        "each step the w in W that minimizes the margin of the plant FMU's next state to R_r for "
+        "the applied input (W's corners, a grid and a pattern search; the plant's worst case)"
+    ),
+}
+"""What each disturbance is (written into ``results.json``)."""
 SLOW_CHECKS = ("milp",)
 """Checks of milliseconds per call: their arms run ``milp_episodes`` episodes (measured: the
 persistent MILP 3-5 ms per check, mostly HiGHS itself, against ~60 µs for the closed form and
@@ -133,9 +158,11 @@ class OnlineRobustConfig:
     disturbance_seed: int = 7
     """Seed of the uniform disturbance sequences (episode ``e`` uses ``[seed, e]``)."""
     checks: tuple[str, ...] = ("sound", "closed-form", "milp", "nominal")
-    """Checks to run (each with every disturbance; ``milp`` with ``uniform`` only)."""
-    disturbances: tuple[str, ...] = ("uniform", "adversarial")
-    """Disturbances to run."""
+    """Checks to run (each with every disturbance; ``milp`` without ``adversarial``)."""
+    disturbances: tuple[str, ...] = ("uniform", "adversarial", "worst")
+    """Disturbances to run (:data:`DISTURBANCE_NOTES`)."""
+    worst: WorstCaseConfig = field(default_factory=WorstCaseConfig)
+    """The search of the ``worst`` disturbance (part of the ``worst`` arms' identity only)."""
     agent: str = ""
     """A saved RCIS-trained agent; empty: run 1 of ``<out>/robust/offline-training/<preset>``."""
     without_agent: str = ""
@@ -333,16 +360,17 @@ def _arms(cfg: OnlineRobustConfig) -> list[tuple[str, str]]:
     arms = []
     for c in cfg.checks:
         for d in cfg.disturbances:
-            if c == "milp" and d != "uniform":
+            if c == "milp" and d == "adversarial":
                 continue  # the adversary is the closed form's worst w: the MILP's is the same
             arms.append((c, d))
     return arms
 
 
-_NOT_IN_ARM_KEY = ("without_agent", "cis_file", "checks", "disturbances")
-"""Config fields that change no arm's episodes (left out of the arms' resume keys): the offline
-table's second agent, and which arms run — so that adding or reordering checks keeps the arms
-already run."""
+_NOT_IN_ARM_KEY = ("without_agent", "cis_file", "checks", "disturbances", "worst")
+"""Config fields left out of every arm's resume key: those that change no arm's episodes (the
+offline table's second agent, which arms run — so that adding or reordering checks or
+disturbances keeps the arms already run) and ``worst``, which only the ``worst`` arms' keys hold
+(:func:`_arm_key`)."""
 
 
 def _arm_key_config(cfg: OnlineRobustConfig) -> dict[str, Any]:
@@ -352,6 +380,14 @@ def _arm_key_config(cfg: OnlineRobustConfig) -> dict[str, Any]:
     if cfg.plant.is_default:  # the keys of runs made before the plant option stay valid
         d.pop("plant")
     return d
+
+
+def _arm_key(cfg: OnlineRobustConfig, disturbance: str) -> dict[str, Any]:
+    """The config part of an arm's resume key: the worst-case search only where it acts."""
+    key = {"config": _arm_key_config(cfg)}
+    if disturbance == "worst":
+        key["worst"] = to_dict(cfg.worst)
+    return key
 
 
 def _without_agent(cfg: OnlineRobustConfig) -> Path:
@@ -444,21 +480,32 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
     W = spec.W
     adversary = AdversarialDisturbance(make_check("closed-form", Rr, plant=rp), W)
 
-    def disturbance(kind: str):  # episode e -> (disturbance, rng): the same draws in every arm
-        def of(e: int) -> tuple[Any, np.random.Generator]:
-            rng = np.random.default_rng([cfg.disturbance_seed, e])
-            return (UniformDisturbance(W) if kind == "uniform" else adversary), rng
+    def disturbance(kind: str) -> tuple[Any, Any]:
+        """(``e -> (disturbance, rng)``, the disturbance): the same draws in every arm."""
+        if kind == "worst":  # one per arm: its own model instances and timing
+            dist: Any = WorstCaseDisturbance(
+                rp.batch, W, partial(scaled_margin, Rr, spec), cfg.worst
+            )
+        else:
+            dist = UniformDisturbance(W) if kind == "uniform" else adversary
 
-        return of
+        def of(e: int) -> tuple[Any, np.random.Generator]:
+            return dist, np.random.default_rng([cfg.disturbance_seed, e])
+
+        return of, dist
 
     lqr = backup_lqr(rp)
     arms: dict[str, Any] = {}
     checks: dict[str, SafetyCheck] = {}
+    search: dict[str, Any] | None = None  # what the worst-case search is, if an arm ran it
     for c, d in _arms(cfg):
         name = f"{c}-{d}"
         check = checks.setdefault(c, make_check(c, Rr, plant=rp))
         n = cfg.milp_episodes if c in SLOW_CHECKS else cfg.episodes
         t0 = time.perf_counter()
+        episodes_of, dist = disturbance(d)
+        if d == "worst":
+            search = dist.describe()
 
         def make(agent: CISPPO, check: SafetyCheck = check) -> SafetySupervisor:
             return SafetySupervisor(
@@ -467,14 +514,14 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
 
         _, rows, stats = run_online(
             folder / "arms" / name,
-            {"config": _arm_key_config(cfg), "arm": name, "agent": offline.parameters_digest()},
+            {**_arm_key(cfg, d), "arm": name, "agent": offline.parameters_digest()},
             cfg.agent_folder,
             make,
             x0_all[:n],
             Rr,
             episode_steps=cfg.episode_steps,
             chunk=min(cfg.chunk, n),
-            disturbance=disturbance(d),
+            disturbance=episodes_of,
             desc=name,
             plant=rp,
         )
@@ -487,10 +534,14 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
             "left_percent": 100.0 * left / n,
             "steps_outside_R_r": int(sum(r["steps_outside_R"] for r in rows)),
             **stats,
+            # the worst-case search's own cost per step (this invocation's steps; None if none)
+            "disturbance_seconds_per_step": (
+                dist.seconds / dist.calls if d == "worst" and dist.calls else None
+            ),
             "wall_seconds": time.perf_counter() - t0,
         }
     _figures(cfg, rcis, offline, x_test[:2], lqr, rp)
-    _write(folder, cfg, arms, f_off, offline_table, test_digest, t_start, rp, checks)
+    _write(folder, cfg, arms, f_off, offline_table, test_digest, t_start, rp, checks, search)
     return folder
 
 
@@ -536,10 +587,12 @@ def _write(
     t_start: float,
     rp: ResolvedPlant,
     checks: dict[str, SafetyCheck],
+    worst_search: dict[str, Any] | None,
 ) -> None:
     cols = ["arm", "check", "disturbance", "episodes", "episodes_left_R_r", "left_percent",
-            "unsafe_proposals", "resolved_by_retraining", "backup_controller", "backup_table",
-            "updates", "mean_seconds_safe_step", "wall_seconds"]  # fmt: skip
+            "steps_outside_R_r", "unsafe_proposals", "resolved_by_retraining",
+            "backup_controller", "backup_table", "updates", "mean_seconds_safe_step",
+            "disturbance_seconds_per_step", "wall_seconds"]  # fmt: skip
     write_csv_atomic(
         folder / "arms.csv", cols, [[k] + [a[c] for c in cols[1:]] for k, a in arms.items()]
     )
@@ -562,6 +615,8 @@ def _write(
         ),
         "wall_seconds_note": "per arm and total: this invocation only (resumed arms count ~0)",
         "arms": arms,
+        "disturbances": {d: DISTURBANCE_NOTES[d] for d in cfg.disturbances},
+        "worst_case_search": worst_search,
         "checks": {c: _describe(chk) for c, chk in checks.items()},
         "paper": PAPER,
         "wall_seconds_total": time.perf_counter() - t_start,
@@ -594,12 +649,20 @@ def _write(
             f"  {'  the same, on the CIS test':<34}{w['failure_percent_on_cis_test']:>7.2f}%"
             f"{pp(w['paper_percent'])}  ({w['cis_test']})"
         )
-    print(f"{'arm':<24}{'episodes':>9}{'left R_r':>9}{'unsafe':>8}{'updates':>8}{'µs/safe':>9}")
-    for k, a in arms.items():
+    print(
+        f"{'check':<13}{'disturbance':<13}{'episodes':>9}{'left R_r':>9}{'steps out':>10}"
+        f"{'unsafe':>8}{'updates':>8}{'µs/safe':>9}{'µs/w':>8}"
+    )
+    for a in arms.values():
+        dw = a.get("disturbance_seconds_per_step")
         print(
-            f"{k:<24}{a['episodes']:>9}{a['episodes_left_R_r']:>9}{a['unsafe_proposals']:>8}"
+            f"{a['check']:<13}{a['disturbance']:<13}{a['episodes']:>9}"
+            f"{a['episodes_left_R_r']:>9}{a['steps_outside_R_r']:>10}{a['unsafe_proposals']:>8}"
             f"{a['updates']:>8}{1e6 * a['mean_seconds_safe_step']:>9.1f}"
+            + (f"{1e6 * dw:>8.0f}" if dw is not None else f"{'':>8}")
         )
+    for d in dict.fromkeys(a["disturbance"] for a in arms.values()):
+        print(f"  {d}: {DISTURBANCE_NOTES[d]}")
     if paper:
         print("paper: MILP 0 of 10,000 left R_r; nominal check 0.28%")
     print(f"results: {cfg.folder}", file=sys.stderr)
@@ -658,6 +721,8 @@ def config_from_args(args: argparse.Namespace) -> OnlineRobustConfig:
             changes[name] = v
     if args.checks:
         changes["checks"] = args.checks.split(",")
+    if getattr(args, "disturbances", None):
+        changes["disturbances"] = args.disturbances.split(",")
     plant = plant_changes(args, cfg)
     changes.update(plant)
     if "plant" in plant and getattr(args, "cis_file", None) is None and cfg.cis_file:
@@ -687,6 +752,7 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", help="results root (default results)")
     p.add_argument("--episodes", type=int, help="override the preset's episodes per arm")
     p.add_argument("--checks", help=f"comma-separated subset of {','.join(CHECKS)}")
+    p.add_argument("--disturbances", help=f"comma-separated subset of {','.join(DISTURBANCES)}")
     add_plant_args(p)
 
     def handler(args: argparse.Namespace) -> int:

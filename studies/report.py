@@ -873,9 +873,17 @@ class _Builder:
         left = [_num(dig(ctrl, k, "episodes_left_R_r")) for k in ("regular", "economic",
                                                                    "economic-zone")]  # fmt: skip
         total: Any = sum(x for x in left if x is not None) if None not in left else NR
+        check = dig(d, "config", "check")
+        how = (
+            "under the sound check: a guarantee"
+            if check == "sound"
+            else f"under the {check} check: the paper's linearized method, not a guarantee"
+            if check is not None
+            else ""
+        )
         self.add("objectives", Row("Sec. 6.4", "episodes of the three agents that left R_r",
                                    "0 (all 500 inside)", _n(total), behind, verdict_zero(total),
-                                   "zero"))  # fmt: skip
+                                   "zero", how))  # fmt: skip
         fig9 = dig(d, "fig9")
         for name, p in PAPER["fig9"].value.items():
             v = dig(fig9, f"{name} agent", "L_e")

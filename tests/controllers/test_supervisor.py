@@ -14,12 +14,18 @@ import pytest
 from controllers.lqr import LQRController
 from controllers.ppo import CISPPO, PPOConfig
 from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, scaled_margin
-from controllers.supervisor import SafetySupervisor, SupervisorConfig
-from plantsim.config import ConfigError
+from controllers.supervisor import SafetySupervisor, SupervisorConfig, decision_columns
+from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv, EnvConfig
-from plantsim.fmu_plant import cstr_batch, cstr_plant
-from plantsim.invariance import CISConfig, CSTREnclosureModel, InvariantSet, compute_invariant_set
+from plantsim.fmu_plant import FMUError, cstr_batch, cstr_plant
+from plantsim.invariance import (
+    CISConfig,
+    CSTREnclosureModel,
+    InvariantSet,
+    OutsideSetError,
+    compute_invariant_set,
+)
 from plantsim.model import cstr_model
 from plantsim.spec import SpecError
 from studies.runner import run_closed_loop
@@ -258,8 +264,6 @@ def test_bad_input_and_settings_are_errors(cis, check) -> None:
         sup.decide([np.nan, 350.0])
     with pytest.raises(SpecError, match="shape"):
         sup.decide([0.5, 350.0, 1.0])
-    with pytest.raises(SpecError, match="input"):
-        sup.decide([0.5, 350.0], [300.0, 1.0])
     with pytest.raises(SpecError, match="shape"):
         check.check([[0.5, 350.0]], [[300.0], [301.0]])
     with pytest.raises(ConfigError, match="max_itr"):
@@ -333,3 +337,387 @@ def test_backup_inputs_become_lessons(cis, check) -> None:
     off = SafetySupervisor(check, agent, cis, SupervisorConfig(max_itr=0, lesson_size=0))
     off.decide(x)
     assert off._anchors() == (None, None)
+
+
+# -- validation: one way for every input that could reach the plant ------------------------------
+
+# malformed proposals for the CSTR (one input, T_c) and how the Decision must name them
+MALFORMED = {
+    "nan": (np.array([np.nan]), "not finite"),
+    "inf": (np.array([np.inf]), "not finite"),
+    "-inf list": ([-np.inf], "not finite"),
+    "(1, 1) nan": (np.array([[np.nan]]), "not finite"),
+    "outside U high": (np.array([U_HI[0] + 10.0]), "outside U"),
+    "outside U by one ulp": (np.nextafter(U_HI, np.inf), "outside U"),
+    "(1, 1) outside U": ([[U_LO[0] - 1.0]], "outside U"),
+    "two inputs": (np.array([300.0, 300.0]), "wrong shape (2,)"),
+    "batch (2, 1)": (np.array([[300.0], [301.0]]), "wrong shape (2, 1)"),
+    "empty": (np.zeros(0), "wrong shape (0,)"),
+    "float32 wrong shape": (np.zeros((1, 3), np.float32), "wrong shape (1, 3)"),
+    "ragged": ([[300.0], 300.0], "not real numbers"),
+    "None": (None, "not real numbers"),
+    "string": ("300", "not real numbers"),
+    "bool": (np.array([True]), "not real numbers"),
+    "complex": (np.array([300.0 + 1j]), "not real numbers"),
+}
+
+
+class ScriptedAgent(ConstantAgent):
+    """Proposes ``proposals[k]`` after ``k`` updates (the last one from then on)."""
+
+    def __init__(self, proposals: list) -> None:
+        super().__init__(300.0)
+        self.proposals = proposals
+
+    def act(self, x):
+        return self.proposals[min(self.updates, len(self.proposals) - 1)]
+
+
+class SpyCheck:
+    """A check that records every input handed to it (so to the model) and can be made to fail."""
+
+    def __init__(self, inner: NominalCheck, fail_at: int | None = None) -> None:
+        self.inner, self.fail_at, self.seen = inner, fail_at, []
+        self.spec, self.region, self.tolerance = inner.spec, inner.region, inner.tolerance
+
+    def check(self, x, u):
+        if self.fail_at is not None and len(self.seen) >= self.fail_at:
+            raise FMUError("fmi2DoStep returned fmi2Error: a stand-in failure of the model")
+        self.seen.append(np.array(u, dtype=np.float64))
+        return self.inner.check(x, u)
+
+    def describe(self):
+        return self.inner.describe()
+
+    def assert_only_valid_inputs(self) -> None:
+        for u in self.seen:
+            u = u.reshape(-1, 1)
+            assert np.all(np.isfinite(u)) and np.all((u >= U_LO) & (u <= U_HI)), u
+
+
+class FixedController:
+    """A stand-in backup controller that returns one given input (any object)."""
+
+    def __init__(self, u) -> None:
+        self.u, self.calls = u, 0
+
+    def act(self, x):
+        self.calls += 1
+        return self.u
+
+
+@pytest.fixture(scope="module")
+def spot(cis, check) -> tuple[np.ndarray, float, np.ndarray]:
+    """A state in R, an input in U the check calls unsafe there, and the table's input there
+    (which the check calls safe)."""
+    x = boundary_states(cis)[0]
+    unsafe = next(u for u in (285.0, 315.0) if not check.check(x, [u]).safe[0])
+    safe_u = cis.backup_input(x)
+    assert check.check(x, safe_u).safe[0]
+    return x, unsafe, safe_u
+
+
+@pytest.mark.parametrize("kind", list(MALFORMED))
+def test_a_malformed_first_proposal_is_unsafe_never_applied_nor_modelled(
+    cis, check, spot, kind
+) -> None:
+    bad, why = MALFORMED[kind]
+    x, _, safe_u = spot
+    for given in (False, True):  # asked of the agent, or handed in as the runner does
+        spy = SpyCheck(check)
+        agent = ScriptedAgent([bad, safe_u])
+        sup = SafetySupervisor(spy, agent, cis, SupervisorConfig(max_itr=3))
+        d = sup.decide(x, bad) if given else sup.decide(x)
+        assert (d.source, d.updates, d.reason) == ("retrained", 1, "retrained")
+        assert d.rejected[0][0] == "agent" and d.rejected[0][1].startswith(why), d.rejected
+        assert np.array_equal(d.u_applied, safe_u) and d.u_applied.shape == (1,)
+        assert d.u_proposed.shape == (1,)
+        spy.assert_only_valid_inputs()
+        assert sup.stats.unsafe_proposals == 1 and sup.stats.refused_inputs == 1
+        assert why.split(" (")[0] in d.why
+    # certify (the runner's adapter) gives the same, as an intervention
+    sup = SafetySupervisor(check, ScriptedAgent([safe_u]), cis, SupervisorConfig(max_itr=0))
+    c = sup.certify(x, bad)
+    assert c.intervened and c.reason == "max_itr_table" and c.u_applied.shape == (1,)
+
+
+@pytest.mark.parametrize("kind", list(MALFORMED))
+def test_a_malformed_proposal_after_updates_is_unsafe_never_applied_nor_modelled(
+    cis, check, spot, kind
+) -> None:
+    bad, why = MALFORMED[kind]
+    x, unsafe, safe_u = spot
+    spy = SpyCheck(check)
+    agent = ScriptedAgent([np.array([unsafe]), bad, bad, safe_u])
+    sup = SafetySupervisor(spy, agent, cis, SupervisorConfig(max_itr=5))
+    d = sup.decide(x)
+    assert (d.source, d.updates, d.tries) == ("retrained", 3, 4)
+    assert [w for w, _ in d.rejected] == ["agent", "retrained 1", "retrained 2"]
+    assert d.rejected[0][1].startswith("unsafe")
+    assert all(y.startswith(why) for _, y in d.rejected[1:])
+    assert np.array_equal(d.u_applied, safe_u) and d.u_proposed[0] == unsafe
+    spy.assert_only_valid_inputs()
+    assert sup.stats.refused_inputs == 2 and sup.stats.resolved_by_retraining == 1
+    # never resolved: the table's input after exactly max_itr updates
+    agent = ScriptedAgent([np.array([unsafe]), bad])
+    spy = SpyCheck(check)
+    d = SafetySupervisor(spy, agent, cis, SupervisorConfig(max_itr=2)).decide(x)
+    assert (d.source, d.updates, agent.updates) == ("backup_table", 2, 2)
+    assert np.array_equal(d.u_applied, cis.backup_input(x)) and d.u_applied.shape == (1,)
+    spy.assert_only_valid_inputs()
+
+
+def test_a_one_by_one_proposal_is_normalized_to_one_input(cis, check, spot) -> None:
+    x, unsafe, safe_u = spot
+    for shaped in ([[safe_u[0]]], np.array([[safe_u[0]]]), np.float64(safe_u[0]), safe_u[0]):
+        d = SafetySupervisor(check, ScriptedAgent([shaped]), cis).decide(x)
+        assert d.source == "agent" and d.rejected == ()
+        assert d.u_applied.shape == d.u_proposed.shape == (1,)
+        assert np.array_equal(d.u_applied, safe_u)
+    # and after an update
+    agent = ScriptedAgent([np.array([[unsafe]]), np.array([[safe_u[0]]])])
+    d = SafetySupervisor(check, agent, cis, SupervisorConfig(max_itr=2)).decide(x)
+    assert d.source == "retrained" and d.u_applied.shape == d.u_proposed.shape == (1,)
+    assert d.u_proposed[0] == unsafe and d.rejected[0][1].startswith("unsafe")
+
+
+def test_the_applied_input_is_a_copy_of_what_was_checked(cis, check, spot) -> None:
+    x, _, safe_u = spot
+    u = safe_u.copy()
+    d = SafetySupervisor(check, ConstantAgent(300.0), cis).decide(x, u)
+    u[0] = np.nan  # the caller's array changes afterwards: the record does not
+    assert np.array_equal(d.u_applied, safe_u) and np.array_equal(d.u_proposed, safe_u)
+
+
+@pytest.mark.parametrize("kind", ["nan", "outside U high", "outside U by one ulp"])
+def test_closed_loop_with_malformed_proposals_never_leaves_R(cis, check, kind) -> None:
+    bad = MALFORMED[kind][0]
+    agent = ScriptedAgent([bad])  # never learns, never valid
+    spy = SpyCheck(check)
+    lqr = LQRController(cstr_model())
+    sup = SafetySupervisor(spy, agent, cis, SupervisorConfig(max_itr=1), backup_controller=lqr)
+    traj = run_closed_loop(cstr_plant(), agent, boundary_states(cis)[5], 15, supervisor=sup)
+    assert exits(cis, traj) == 0 and traj.intervened.all()
+    assert {d.source for d in traj.decisions} <= {"backup_controller", "backup_table"}
+    assert np.all(np.isfinite(traj.u_applied))
+    assert np.all((traj.u_applied >= U_LO) & (traj.u_applied <= U_HI))
+    spy.assert_only_valid_inputs()
+    assert sup.stats.refused_inputs == 2 * 15  # the proposal and the retrained one, every step
+    assert all(c.startswith("agent: ") for c in decision_columns(list(traj.decisions))["rejected"])
+
+
+BAD_CONTROLLER = {
+    "nan": (np.array([np.nan]), "not finite"),
+    "outside U": (np.array([U_HI[0] + 5.0]), "outside U"),
+    "wrong shape": (np.array([300.0, 300.0]), "wrong shape"),
+    "None": (None, "not real numbers"),
+    "checked unsafe": ("unsafe", "unsafe"),  # an input in U that the check refuses
+}
+
+
+@pytest.mark.parametrize("kind", list(BAD_CONTROLLER))
+def test_a_refused_backup_controller_input_is_replaced_by_the_table(cis, check, spot, kind) -> None:
+    x, unsafe, _ = spot
+    u_ctrl, why = BAD_CONTROLLER[kind]
+    ctrl = FixedController(np.array([unsafe]) if kind == "checked unsafe" else u_ctrl)
+    spy = SpyCheck(check)
+    agent = ConstantAgent(unsafe)
+    sup = SafetySupervisor(spy, agent, cis, SupervisorConfig(max_itr=1), backup_controller=ctrl)
+    d = sup.decide(x)
+    assert ctrl.calls == 1
+    assert (d.source, d.reason, d.updates) == ("backup_table", "max_itr_table", 1)
+    assert np.array_equal(d.u_applied, cis.backup_input(x)) and d.u_applied.shape == (1,)
+    assert d.rejected[-1][0] == "backup_controller" and d.rejected[-1][1].startswith(why)
+    assert [w for w, _ in d.rejected] == ["agent", "retrained 1", "backup_controller"]
+    assert "backup_controller" in d.why
+    spy.assert_only_valid_inputs()
+    st = sup.stats
+    assert (st.backup_table, st.backup_controller, st.steps) == (1, 0, 1)
+    assert st.refused_inputs == (0 if kind == "checked unsafe" else 1)
+    # the table's input is the lesson learned, not the refused one
+    ax, au = sup._anchors()
+    assert np.array_equal(au[-1], d.u_applied)
+
+
+def test_a_valid_safe_backup_controller_input_is_applied(cis, check, spot) -> None:
+    x, unsafe, safe_u = spot
+    ctrl = FixedController([[safe_u[0]]])  # normalized, like any other input
+    sup = SafetySupervisor(check, ConstantAgent(unsafe), cis, SupervisorConfig(max_itr=0),
+                           backup_controller=ctrl)  # fmt: skip
+    d = sup.decide(x)
+    assert (d.source, d.reason) == ("backup_controller", "max_itr_controller")
+    assert d.u_applied.shape == (1,) and np.array_equal(d.u_applied, safe_u)
+    assert sup.stats.backup_controller == 1
+
+
+class FixedBackup:
+    def __init__(self, u) -> None:
+        self.u = u
+
+    def backup_input(self, x):
+        if isinstance(self.u, Exception):
+            raise self.u
+        return self.u
+
+
+def test_a_refused_table_input_is_an_error_and_not_counted(cis, check, spot) -> None:
+    x, unsafe, _ = spot
+    for u in (np.array([np.nan]), np.array([400.0]), np.array([300.0, 1.0])):
+        spy = SpyCheck(check)
+        sup = SafetySupervisor(spy, ConstantAgent(unsafe), FixedBackup(u), SupervisorConfig(1))
+        with pytest.raises(SpecError, match="backup table's input"):
+            sup.decide(x)
+        spy.assert_only_valid_inputs()
+        assert sup.stats.to_dict() == SafetySupervisor(check, None, cis).stats.to_dict()
+
+
+def test_outside_R_inputs_are_validated_too(cis, check) -> None:
+    outside = np.array([0.05, 350.0])
+    lqr = LQRController(cstr_model())
+    nan = np.array([np.nan])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        # a refused proposal: the backup controller's input (validated)
+        d = SafetySupervisor(check, ScriptedAgent([nan]), cis, backup_controller=lqr).decide(
+            outside
+        )
+        assert (d.source, d.reason) == ("outside", "outside_set")
+        assert np.allclose(d.u_applied, lqr.act(outside))
+        assert d.rejected[0][0] == "agent" and d.rejected[0][1].startswith("not finite")
+        # a refused backup controller input: the agent's proposal
+        sup = SafetySupervisor(
+            check, ConstantAgent(300.0), cis, backup_controller=FixedController(nan)
+        )
+        d = sup.decide(outside)
+        assert d.reason == "outside_set_agent" and np.array_equal(d.u_applied, [300.0])
+        assert d.rejected[0][0] == "backup_controller" and sup.stats.refused_inputs == 1
+        # neither: the table's input for the state's cell (a stand-in table here)
+        sup = SafetySupervisor(check, ScriptedAgent([nan]), FixedBackup(np.array([301.0])))
+        d = sup.decide(outside)
+        assert d.reason == "outside_set_table" and np.array_equal(d.u_applied, [301.0])
+        assert d.u_proposed.shape == (1,) and np.isnan(d.u_proposed[0])
+        # and no table cell there: an error naming everything refused, not counted
+        sup = SafetySupervisor(check, ScriptedAgent([nan]), FixedBackup(OutsideSetError("no cell")))
+        with pytest.raises(SpecError, match="no valid input.*agent: not finite.*no cell"):
+            sup.decide(outside)
+        assert sup.stats.steps == sup.stats.outside == 0
+
+
+def test_update_draws_that_are_not_valid_never_reach_the_model(cis, check, spot) -> None:
+    x, unsafe, safe_u = spot
+
+    class BadSampler(ScriptedAgent):
+        def sample(self, x, n, rng):
+            s = np.full((n, 1), 300.0)
+            s[0], s[1], s[2] = np.nan, U_HI[0] + 1.0, -np.inf
+            return s
+
+        def online_update(self, x, u, r, x_next, **kw):
+            self.got = (np.array(u), np.array(r), np.array(x_next))
+            return super().online_update(x, u, r, x_next, **kw)
+
+    spy = SpyCheck(check)
+    agent = BadSampler([np.array([unsafe]), safe_u])
+    d = SafetySupervisor(spy, agent, cis, SupervisorConfig(max_itr=2)).decide(x)
+    assert d.source == "retrained"
+    spy.assert_only_valid_inputs()
+    u, r, xn = agent.got
+    assert len(u) == 8 and np.all(np.isfinite(u))  # the two non-finite draws left out
+    assert r[0] == EnvConfig().r2 and np.array_equal(xn[0], x)  # outside U: r2, reset
+
+    class WrongSampler(ScriptedAgent):
+        def sample(self, x, n, rng):
+            return np.full((n, 2), 300.0)
+
+    sup = SafetySupervisor(check, WrongSampler([np.array([unsafe])]), cis)
+    with pytest.raises(SpecError, match="agent.sample"):
+        sup.decide(x)
+    assert sup.stats.steps == 0
+
+
+def test_a_step_that_raises_is_not_counted(cis, check, spot) -> None:
+    x, unsafe, safe_u = spot
+    fresh = SafetySupervisor(check, None, cis).stats.to_dict()
+    # the model fails on the first check
+    sup = SafetySupervisor(SpyCheck(check, fail_at=0), ConstantAgent(300.0), cis)
+    with pytest.raises(FMUError):
+        sup.decide(x)
+    assert sup.stats.to_dict() == fresh
+    # the model fails after two updates: the updates were made, but nothing is counted
+    agent = ConstantAgent(unsafe)
+    sup = SafetySupervisor(SpyCheck(check, fail_at=4), agent, cis, SupervisorConfig(max_itr=5))
+    with pytest.raises(FMUError):
+        sup.decide(x)
+    assert agent.updates == 2 and sup.stats.to_dict() == fresh
+
+    class Breaks(ConstantAgent):
+        def act(self, x):
+            if self.updates:
+                raise RuntimeError("the agent broke")
+            return self.u.copy()
+
+    sup = SafetySupervisor(check, Breaks(unsafe), cis, SupervisorConfig(max_itr=3))
+    with pytest.raises(RuntimeError, match="broke"):
+        sup.decide(x)
+    assert sup.stats.to_dict() == fresh
+    # a bad state is an error (it is the caller's, not a proposal), and is not counted either
+    with pytest.raises(SpecError, match="state"):
+        sup.decide([np.inf, 350.0])
+    assert sup.stats.to_dict() == fresh
+    # and a good step after all that is counted once
+    sup.agent = ConstantAgent(safe_u[0])
+    sup.decide(x)
+    assert sup.stats.steps == 1 and sup.stats.seconds_safe > 0
+
+
+@pytest.mark.parametrize(
+    "bad", [float("inf"), float("nan"), 1.5, 3.0, True, False, "3", None, -1, np.float64(2.0)]
+)
+def test_max_itr_must_be_a_finite_non_negative_integer(bad) -> None:
+    with pytest.raises(ConfigError, match=r"max_itr must be a finite integer >= 0.*got") as e:
+        SupervisorConfig(max_itr=bad)
+    assert repr(bad) in str(e.value)
+    with pytest.raises(ConfigError, match="max_itr"):  # from a dict, the same
+        from_dict(SupervisorConfig, {"max_itr": bad})
+
+
+def test_integer_settings_accept_numpy_integers_and_store_ints() -> None:
+    cfg = SupervisorConfig(max_itr=np.int64(3), n_tuples=np.int32(4))
+    assert cfg.max_itr == 3 and type(cfg.max_itr) is int and type(cfg.n_tuples) is int
+    assert SupervisorConfig(max_itr=0).max_itr == 0
+    for name in ("n_tuples", "n_epochs", "anchor_size", "lesson_size", "seed"):
+        with pytest.raises(ConfigError, match=name):
+            SupervisorConfig(**{name: 2.5})
+    with pytest.raises(ConfigError, match="learning_rate"):
+        SupervisorConfig(learning_rate=float("inf"))
+    with pytest.raises(ConfigError, match="anchor_weight"):
+        SupervisorConfig(anchor_weight="1")
+    with pytest.raises(ConfigError, match="use_backup_controller"):
+        SupervisorConfig(use_backup_controller=1)
+
+
+def test_reservoir_draws_in_batches_equal_algorithm_r_with_scalar_draws() -> None:
+    from controllers.supervisor import _Memory
+
+    class Reference:  # Vitter's algorithm R, one scalar draw per add (the batches' definition)
+        def __init__(self, size, seed):
+            self.size, self.seen, self.rng = size, 0, np.random.default_rng(seed)
+            self.x = np.zeros((size, 1))
+
+        def add(self, x):
+            i = self.seen if self.seen < self.size else int(self.rng.integers(0, self.seen + 1))
+            self.seen += 1
+            if i < self.size:
+                self.x[i] = x
+
+    ref, mem = Reference(64, [5, 1]), _Memory(64, 1, 1, "reservoir", [5, 1])
+    for i in range(3_000):
+        ref.add(float(i))
+        mem.add(np.array([float(i)]), np.array([0.0]))
+        if i in (63, 64, 100, 64 + 256, 2_000):  # a save in the middle of a batch resumes exactly
+            assert mem.state()["rng"] == ref.rng.bit_generator.state
+            resumed = _Memory(64, 1, 1, "reservoir", [0, 0])
+            resumed.set_state(mem.state())
+            mem = resumed
+        assert np.array_equal(mem.items()[0], ref.x[: min(ref.seen, 64)])
+    assert mem.state()["rng"] == ref.rng.bit_generator.state

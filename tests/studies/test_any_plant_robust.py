@@ -91,10 +91,11 @@ def test_online_robust_runs_on_van_de_vusse_with_its_own_checks(vdv: dict, tmp_p
     )
     arms = res["arms"]
     assert set(arms) == {
-        "sound-uniform", "sound-adversarial", "closed-form-uniform", "closed-form-adversarial",
-        "milp-uniform", "nominal-uniform", "nominal-adversarial",
+        "sound-uniform", "sound-adversarial", "sound-worst", "closed-form-uniform",
+        "closed-form-adversarial", "closed-form-worst", "milp-uniform", "milp-worst",
+        "nominal-uniform", "nominal-adversarial", "nominal-worst",
     }  # fmt: skip
-    for name in ("sound-uniform", "sound-adversarial"):
+    for name in ("sound-uniform", "sound-adversarial", "sound-worst"):
         assert arms[name]["episodes_left_R_r"] == 0, name  # the sound worst case keeps it in R_r
         assert arms[name]["steps_outside_R_r"] == 0, name
     # the generic paths: numpy sound check on the derived bounds, FMU central differences

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from unittest.mock import ANY
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from controllers.ppo import CISPPO, PPOConfig
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.disturbance import AdversarialDisturbance
+from plantsim.disturbance import AdversarialDisturbance, WorstCaseDisturbance
 from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch, cstr_plant
 from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, compute_invariant_set
@@ -64,11 +65,19 @@ def test_worst_case_arms_stay_in_the_rcis(setup: dict, tmp_path: Path) -> None:
     res = read_json(folder / "results.json")
     arms = res["arms"]
     assert set(arms) == {
-        "sound-uniform", "sound-adversarial", "closed-form-uniform", "closed-form-adversarial",
-        "milp-uniform", "nominal-uniform", "nominal-adversarial",
+        "sound-uniform", "sound-adversarial", "sound-worst", "closed-form-uniform",
+        "closed-form-adversarial", "closed-form-worst", "milp-uniform", "milp-worst",
+        "nominal-uniform", "nominal-adversarial", "nominal-worst",
     }  # fmt: skip
-    for name in ("sound-uniform", "sound-adversarial"):
+    # the sound check holds against the plant's own worst w too
+    for name in ("sound-uniform", "sound-adversarial", "sound-worst"):
         assert arms[name]["episodes_left_R_r"] == 0 and arms[name]["steps_outside_R_r"] == 0
+    assert set(res["disturbances"]) == {"uniform", "adversarial", "worst"}
+    assert "linearization" in res["disturbances"]["adversarial"]
+    assert res["worst_case_search"]["evaluations_per_step"] == 25 + 2 * 2 * 4 * 2
+    for name, a in arms.items():  # the search's cost is recorded where it ran
+        assert (a["disturbance_seconds_per_step"] is not None) == name.endswith("-worst")
+    assert arms["milp-worst"]["episodes"] == 1
     for name in ("arms.csv", "exits.png", "config.json", "state_trajectories.png"):
         assert (folder / name).exists()
     # every arm ran its episodes; the MILP's arm fewer (its cost is HiGHS's)
@@ -120,6 +129,44 @@ def test_an_interrupted_arm_resumes_where_it_stopped(
     calls["n"] = 0
     online_robust.main(_cfg(setup, tmp_path / "b", **{**kw, "checks": ["nominal", "closed-form"]}))
     assert calls["n"] == 6  # the nominal arm's episodes only
+
+
+def test_worst_arms_run_beside_the_arms_already_run(
+    setup: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    """Adding the worst-case disturbance (or changing its search) reruns only its arms."""
+    from studies import online_stability
+
+    real = online_stability.run_closed_loop
+    calls = {"all": 0, "worst": 0}
+
+    def counting(*args, **kwargs):
+        calls["all"] += 1
+        calls["worst"] += isinstance(kwargs.get("disturbance"), WorstCaseDisturbance)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(online_stability, "run_closed_loop", counting)
+    kw = {"checks": ["closed-form"], "disturbances": ["uniform"]}
+    first = read_json(online_robust.main(_cfg(setup, tmp_path, **kw)) / "results.json")
+    assert calls == {"all": 4, "worst": 0} and first["worst_case_search"] is None
+    for worst, runs in (
+        ({}, 4),
+        ({"grid": 3, "rounds": 1}, 4),
+        ({"grid": 3, "rounds": 1}, 0),
+    ):
+        calls.update(all=0, worst=0)
+        capsys.readouterr()
+        cfg = _cfg(setup, tmp_path, **{**kw, "disturbances": ["uniform", "worst"]}, worst=worst)
+        res = read_json(online_robust.main(cfg) / "results.json")
+        assert calls == {"all": runs, "worst": runs}  # the uniform arm was kept every time
+        assert res["arms"]["closed-form-uniform"] == {**first["arms"]["closed-form-uniform"],
+                                                      "wall_seconds": ANY}  # fmt: skip
+        a = res["arms"]["closed-form-worst"]
+        assert a["disturbance"] == "worst" and a["episodes"] == 4
+        assert (a["disturbance_seconds_per_step"] is None) == (runs == 0)
+        out = capsys.readouterr().out
+        assert "closed-form  worst" in out and "worst: each step the w in W" in out
+    assert res["worst_case_search"]["evaluations_per_step"] == 9 + 1 * 2 * 4 * 2
 
 
 def test_adversarial_disturbance_uses_the_checks_worst_w(setup: dict) -> None:
