@@ -419,24 +419,13 @@ def _tail(path: Path, n: int) -> list[str]:
     return [line for line in lines if line.strip()][-n:]
 
 
-def _watch_parent(parent: int) -> None:
-    """End this process within half a second of ``parent`` going away (run-all killed): an
-    orphaned stage would otherwise run on, unseen. (Its sweep workers watch it in turn.)"""
-
-    def watch() -> None:
-        while True:
-            if os.getppid() != parent:
-                os._exit(1)
-            time.sleep(0.5)
-
-    threading.Thread(target=watch, daemon=True, name="run-all-parent-watch").start()
-
-
 def _stage_main(argv: Sequence[str]) -> int:
     """A stage process (``python -m studies.run_all ARGV``): ``plantsim ARGV``."""
     parent = os.environ.get(_PARENT_ENV, "")
     if parent.isdigit():
-        _watch_parent(int(parent))
+        from studies.sweep import die_with_parent
+
+        die_with_parent(int(parent))
     from studies import cli
 
     return cli.main(list(argv))

@@ -365,9 +365,10 @@ def _limit_threads() -> None:
         pass
 
 
-def _die_with_parent(parent: int) -> None:
-    """End this worker within half a second of the process ``parent`` going away (killed,
-    crashed): an orphan reparented to init would otherwise finish its run, then sit idle."""
+def die_with_parent(parent: int) -> None:
+    """End this process within half a second of the process ``parent`` going away (killed,
+    crashed): an orphan reparented to init would otherwise finish its work unseen, then sit idle.
+    Sweep workers watch their driver; ``run-all``'s stage processes watch ``run-all``."""
 
     def watch() -> None:
         while True:
@@ -382,7 +383,7 @@ def _init_worker(q: Any, parent: int) -> None:
     global _PROGRESS
     _PROGRESS = q
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
-    _die_with_parent(parent)
+    die_with_parent(parent)
     _limit_threads()
 
 

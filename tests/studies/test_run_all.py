@@ -386,8 +386,8 @@ def test_ctrl_c_stops_every_stage_process(tmp_path: Path, ignore_int: bool) -> N
 
 
 def test_a_stage_process_ends_when_run_all_goes_away() -> None:
-    code = "from studies.run_all import _watch_parent; import time\n"
-    code += "_watch_parent(-1)\ntime.sleep(30)"
+    code = "from studies.sweep import die_with_parent; import time\n"
+    code += "die_with_parent(-1)\ntime.sleep(30)"
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", code], timeout=20)
     assert done.returncode == 1 and time.perf_counter() - t0 < 15
