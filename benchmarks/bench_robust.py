@@ -9,14 +9,16 @@ file is missing, a coarse certified RCIS computed in the run (said so in the out
 Measured, per check (one (x, u) at a time, as the supervisor asks; median / p95 / max over the
 rows; paths of similar cost interleaved row by row so background load hits them alike):
 
-- linearization alone: f(x, u, 0) and S = ∂f/∂w by the hybrid linearizer (one FMU reset + step
-  for f(x, u, 0), S from the CSTR's variational equation in C), by FMU central differences (a
-  second FMU instance, five steps) and by the CasADi variational equation;
+- linearization alone: f(x, u, 0) and S = ∂f/∂w by the model linearizer (both from the CSTR's
+  C model: the DP5 state and variational equation, no FMU call), by the hybrid linearizer (one
+  FMU reset + step for f(x, u, 0), S from the C model), by FMU central differences (a second
+  FMU instance, five steps) and by the CasADi variational equation;
 - worst case alone, given the linearization: closed form in C and in numpy; MILP persistent
   (Pyomo model built once, appsi persistent HiGHS) run directly (warm-started from the closed
   form: the default; and cold) and through appsi's solve() wrapper; MILP rebuilt every
   check (new Pyomo model + SolverFactory); and the time HiGHS itself spent per direct solve;
-- whole checks, linearization included: closed form (+ hybrid: the fast path; + FMU
+- whole checks, linearization included: closed form (+ model: the fast path, the studies'
+  default; + hybrid; + FMU
   differences with the numpy closed form: the previous implementation, the baseline), MILP,
   and the sound check (its own enclosure, no linearizer) in C and in numpy (the baseline);
 - one update = 10 checks (paper: the 10 tuples of an online update, 10 MILPs), as one batch.
@@ -49,6 +51,7 @@ from controllers.robust import (
     FMULinearizer,
     HybridLinearizer,
     MILPCheck,
+    ModelLinearizer,
     SoundCheck,
     affine_worst_case,
 )
@@ -127,7 +130,9 @@ def main(argv: list[str] | None = None) -> int:
     hyb = HybridLinearizer(cstr_plant())
     fd = FMULinearizer(cstr_plant())
     cas_lin = CasadiLinearizer(cstr_model())
-    closed = ClosedFormCheck(hyb, region)  # the fast path: hybrid linearization + C closed form
+    own = ModelLinearizer(CSTR_SPEC)
+    closed = ClosedFormCheck(own, region)  # the fast path: the C model's linearization, fused
+    closed_hyb = ClosedFormCheck(hyb, region)  # FMU step + C sensitivity + C closed form
     closed_old = ClosedFormCheck(fd, region)
     closed_old._c = None  # the previous implementation: FMU differences + numpy closed form
     milp = MILPCheck(hyb, region, warm_start=False)  # persistent cold, HiGHS run directly
@@ -142,15 +147,15 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     # warm-up (first calls build CasADi maps, Pyomo's first solve attaches the model)
-    for chk in (closed, closed_old, milp, warm, via_solve, rebuilt, sound, sound_np):
+    for chk in (closed, closed_hyb, closed_old, milp, warm, via_solve, rebuilt, sound, sound_np):
         chk.check(X[0], U[0])
     cas_lin.linearize(X[:1], U[:1])
 
     preds = hyb.linearize(X, U)
     one = [AffinePrediction(preds.x_nom[i : i + 1], preds.S[i : i + 1]) for i in range(n)]
-    keys = ("lin_hyb", "lin_fd", "lin_casadi", "wc_closed", "wc_closed_np", "wc_milp",
-            "wc_warm", "wc_solve", "wc_rebuilt", "chk_closed", "chk_closed_old", "chk_milp",
-            "chk_sound", "chk_sound_np")  # fmt: skip
+    keys = ("lin_model", "lin_hyb", "lin_fd", "lin_casadi", "wc_closed", "wc_closed_np",
+            "wc_milp", "wc_warm", "wc_solve", "wc_rebuilt", "chk_closed", "chk_closed_hyb",
+            "chk_closed_old", "chk_milp", "chk_sound", "chk_sound_np")  # fmt: skip
     t: dict[str, list[float]] = {k: [] for k in keys}
     m_closed = np.empty(n)
     m_milp = np.empty(n)
@@ -163,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(n):
         x, u = X[i], U[i]
         xb, ub = X[i : i + 1], U[i : i + 1]
+        t["lin_model"].append(_timed(lambda xb=xb, ub=ub: own.linearize(xb, ub)))
         t["lin_hyb"].append(_timed(lambda xb=xb, ub=ub: hyb.linearize(xb, ub)))
         t["lin_fd"].append(_timed(lambda xb=xb, ub=ub: fd.linearize(xb, ub)))
         t0 = time.perf_counter()
@@ -170,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         t["wc_closed"].append(time.perf_counter() - t0)
         t["wc_closed_np"].append(_timed(lambda i=i: affine_worst_case(region, CSTR_SPEC, one[i])))
         t["chk_closed"].append(_timed(lambda x=x, u=u: closed.check(x, u)))
+        t["chk_closed_hyb"].append(_timed(lambda x=x, u=u: closed_hyb.check(x, u)))
         t["chk_closed_old"].append(_timed(lambda x=x, u=u: closed_old.check(x, u)))
         t["chk_sound"].append(_timed(lambda x=x, u=u: sound.check(x, u)))
     t_highs: list[float] = []  # the part of each persistent solve spent inside HiGHS's run()
@@ -218,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
 
     med = {k: statistics.median(v) for k, v in t.items()}
     print(_header("per check (1 row at a time)"))
+    print(_row("linearization: model (C state + sensitivity)", t["lin_model"], 1e-6))
     print(_row("linearization: hybrid (FMU step + C sensitivity)", t["lin_hyb"], 1e-6))
     print(_row("linearization: FMU central differences", t["lin_fd"], 1e-6))
     print(_row("linearization: CasADi variational eq.", t["lin_casadi"], 1e-6))
@@ -230,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("  of which inside HiGHS run()", t_highs))
     pyomo = np.asarray(t["wc_milp"]) - np.asarray(t_highs)
     print(_row("  the rest (Pyomo update, Python)", list(pyomo)))
-    print(_row("check: closed form + hybrid lin. (target)", t["chk_closed"], 1e-6))
+    print(_row("check: closed form + model lin. (target)", t["chk_closed"], 1e-6))
+    print(_row("check: closed form + hybrid lin.", t["chk_closed_hyb"], 1e-6))
     print(_row("check: closed form + FMU diff., numpy (old)", t["chk_closed_old"], 1e-6))
     print(_row("check: MILP persistent (+ hybrid lin.)", t["chk_milp"]))
     print(_row("check: sound, C (own enclosure)", t["chk_sound"], 1e-6))
@@ -268,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  closed form numpy / C (given S)       = {med['wc_closed_np'] / med['wc_closed']:8.1f}"
     )
+    r_hyb = med["chk_closed_hyb"] / med["chk_closed"]
+    print(f"  closed-form check hybrid / model      = {r_hyb:8.1f}")
+    print(f"  linearization hybrid / model          = {med['lin_hyb'] / med['lin_model']:8.1f}")
     print(f"  linearization FMU diff. / hybrid      = {med['lin_fd'] / med['lin_hyb']:8.1f}")
     print(f"  linearization CasADi / hybrid         = {med['lin_casadi'] / med['lin_hyb']:8.1f}")
     print(

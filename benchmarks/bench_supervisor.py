@@ -1,6 +1,6 @@
 """Safe-step overhead of the Safety Supervisor, against a naive supervisor measured in the same run.
 
-    python benchmarks/bench_supervisor.py [--quick] [--rounds R] [--baseline FILE]
+    python benchmarks/bench_supervisor.py [--quick] [--rounds R] [--baseline REV|DIR|FILE]
 
 A *safe step* is the supervisor's work when the agent's first proposal is safe (the common case
 online): the policy's deterministic action plus one safety check. Paths (µs per step, median
@@ -12,13 +12,17 @@ over interleaved rounds, one core):
 - pieces: ``CISPPO.act`` alone, the check alone;
 - naive: SB3's ``model.predict(obs, deterministic=True)`` plus ``CasadiModel.step`` (CVODES) and
   ``Polytope.contains`` — what one would write first;
-- baseline (with ``--baseline FILE``): another version of ``controllers/supervisor.py`` (e.g.
-  ``git show HEAD:controllers/supervisor.py > /tmp/sup_head.py``) on the same workload, with its
-  own agent, check and plant, interleaved with ours: a before/after in one run. Both start from
-  the same agent, so their decisions must agree step for step (printed).
+- baseline (with ``--baseline``): another version of the safe step's three modules —
+  ``controllers/supervisor.py``, ``controllers/safety.py`` and ``controllers/ppo.py`` — on the
+  same workload, with its own agent, check and plant, interleaved with ours: a before/after in
+  one run (``base act`` and ``base check`` are its pieces). ``--baseline HEAD`` takes them from a
+  git revision (``git show``, read only), a directory takes those of the three it holds, a
+  ``.py`` file is a ``supervisor.py`` alone; a module not given is today's. Both start from the
+  same agent, so their decisions must agree step for step (printed).
 
 Besides the mean per counted step (the target's measure) it prints the median of the single steps,
-which a busy machine's preemptions move much less.
+which a busy machine's preemptions move much less, and the load average before and after (the
+machine may be shared: compare the same-run ratios, not numbers of different runs).
 
 Target (issue 8): ours <= 50 µs per safe step. Workload: short closed-loop episodes (20 steps) on
 the FMU from starts where a freshly initialized PPO agent's action is safe, inside a band-shaped
@@ -32,8 +36,11 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -63,15 +70,58 @@ class _Backup:
         return np.array([300.0])
 
 
-def _load_supervisor(path: Path) -> ModuleType:
-    """A supervisor module from a file, under its own name (beside ``controllers.supervisor``)."""
-    spec = importlib.util.spec_from_file_location("_baseline_supervisor", path)
+_MODULES = ("safety", "ppo", "supervisor")
+"""The safe step's modules in ``controllers/`` (in import order), as ``--baseline`` swaps them."""
+
+
+def _load_module(name: str, path: Path) -> ModuleType:
+    """A module from a file, under its own name (beside ``controllers.<name>``)."""
+    spec = importlib.util.spec_from_file_location(f"_baseline_{name}", path)
     if spec is None or spec.loader is None:
-        raise SystemExit(f"--baseline {path}: not a Python file")
+        raise SystemExit(f"--baseline: {path} is not a Python file")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
+
+
+def _baseline_modules(src: str, tmp: Path) -> dict[str, ModuleType]:
+    """The baseline's versions of :data:`_MODULES` (see the module docstring); today's module
+    for one ``src`` does not hold."""
+    import controllers.ppo
+    import controllers.safety
+    import controllers.supervisor
+
+    today = {
+        "safety": controllers.safety,
+        "ppo": controllers.ppo,
+        "supervisor": controllers.supervisor,
+    }
+    path = Path(src)
+    files: dict[str, Path] = {}
+    if path.is_file():
+        files["supervisor"] = path
+    elif path.is_dir():
+        files = {n: path / f"{n}.py" for n in _MODULES if (path / f"{n}.py").is_file()}
+        if not files:
+            raise SystemExit(f"--baseline {src}: the folder holds none of {_MODULES} (.py)")
+    else:  # a git revision
+        root = Path(__file__).resolve().parent.parent
+        for n in _MODULES:
+            shown = subprocess.run(
+                ["git", "show", f"{src}:controllers/{n}.py"],
+                cwd=root,
+                capture_output=True,
+                text=True,
+            )
+            if shown.returncode != 0:
+                raise SystemExit(
+                    f"--baseline {src}: not a file, a folder or a git revision holding "
+                    f"controllers/{n}.py ({shown.stderr.strip()})"
+                )
+            files[n] = tmp / f"{n}.py"
+            files[n].write_text(shown.stdout)
+    return {n: _load_module(n, files[n]) if n in files else today[n] for n in _MODULES}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,10 +129,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
     ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds (median)")
     ap.add_argument(
-        "--baseline", type=Path, default=None, help="another supervisor.py to time beside ours"
+        "--baseline",
+        default=None,
+        metavar="REV|DIR|FILE",
+        help="another version of supervisor.py, safety.py and ppo.py to time beside ours: a git "
+        "revision (e.g. HEAD), a folder holding them, or a supervisor.py alone",
     )
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)  # states leaving the stand-in band
+    load_before = os.getloadavg()
+    base: dict[str, ModuleType] | None = None
+    if args.baseline is not None:  # first: a bad --baseline fails before any work
+        with tempfile.TemporaryDirectory() as tmp:
+            base = _baseline_modules(args.baseline, Path(tmp))
     n = 300 if args.quick else 3000
     rounds = args.rounds or (3 if args.quick else 5)
     R = band()
@@ -162,14 +221,28 @@ def main(argv: list[str] | None = None) -> int:
         return loop(naive_decide, "naive")
 
     paths = {"ours": ours, "act only": act_only, "check only": check_only, "naive": naive}
-    if args.baseline is not None:
+    if base is not None:
         # the same workload from the same start: its own agent (the updates at unsafe steps
         # change it), check (its model instance's state) and plant
-        base = _load_supervisor(args.baseline)
-        b_agent = CISPPO(None, CSTR_SPEC)
-        b_sup = base.SafetySupervisor(NominalCheck(FMUModel(cstr_plant()), R), b_agent, _Backup())
+        b_agent = base["ppo"].CISPPO(None, CSTR_SPEC)
+        b_safety = base["safety"]
+        b_check = b_safety.NominalCheck(b_safety.FMUModel(cstr_plant(allow_outside=True)), R)
+        b_sup = base["supervisor"].SafetySupervisor(b_check, b_agent, _Backup())
         b_plant = cstr_plant()
         paths["baseline"] = lambda: supervised(b_sup, "baseline", b_plant)
+        # its pieces, on its own objects (as ours: the supervisor's agent and check)
+        paths["base act"] = lambda: loop(lambda x: (b_agent.act(x), True), "base act")
+
+        def base_check_only() -> float:
+            u = np.array([300.0])
+
+            def f(x):
+                b_check.check(x, u)
+                return u, True
+
+            return loop(f, "base check")
+
+        paths["base check"] = base_check_only
     times: dict[str, list[float]] = {k: [] for k in paths}
     n_steps = max(1, n // steps) * steps
     for r in range(rounds):
@@ -181,18 +254,33 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  {'path':<11} {'mean/step':>11} {'single-step median':>20}")
     for name, v in med.items():
         print(f"  {name:<11} {v:8.1f} µs {statistics.median(single[name]):14.1f} µs")
-    print(f"naive / ours = {med['naive'] / med['ours']:.1f}x   (target: ours <= 50 µs)")
+    print(f"naive / ours = {med['naive'] / med['ours']:.1f}x")
     one = {k: statistics.median(v) for k, v in single.items()}
     rest = one["ours"] - one["act only"] - one["check only"]
     print(f"ours - act - check = {rest:.1f} µs (single-step medians: the supervisor's own work")
     print("  plus what running it between act and check costs them, e.g. in the caches)")
     if args.baseline is not None:
         same = trace["ours"] == trace["baseline"]
-        print(
-            f"baseline / ours = {med['baseline'] / med['ours']:.2f}x (mean), "
-            f"{one['baseline'] / one['ours']:.2f}x "
-            f"(single-step median); same decisions at every step: {'yes' if same else 'NO'}"
-        )
+        print(f"baseline ({args.baseline}) / ours, same run:")
+        for b, o in (("baseline", "ours"), ("base act", "act only"), ("base check", "check only")):
+            print(
+                f"  {b:<10} / {o:<10} = {med[b] / med[o]:.2f}x (mean), "
+                f"{one[b] / one[o]:.2f}x (single-step median)"
+            )
+        print(f"  same decisions at every step: {'yes' if same else 'NO'}")
+    target = 50.0
+    print(
+        f"TARGET (issue 8): ours <= {target:.0f} µs per safe step (mean): {med['ours']:.1f} µs "
+        f"-> {'met' if med['ours'] <= target else 'NOT met'}"
+    )
+    load_after = os.getloadavg()
+    print(
+        "load average (1, 5, 15 min): before "
+        + ", ".join(f"{v:.2f}" for v in load_before)
+        + "; after "
+        + ", ".join(f"{v:.2f}" for v in load_after)
+        + f" ({os.cpu_count()} cores)"
+    )
     return 0
 
 

@@ -13,7 +13,9 @@
  *                 row's centre left the widened X);
  *   sensitivity() the DP5 centre and sensitivity alone (no remainder), at a given number of
  *                 substeps (the linearization of HybridLinearizer);
- *   worst_case()  the closed form of affine_worst_case() for given (x_nom, S).
+ *   worst_case()  the closed form of affine_worst_case() for given (x_nom, S);
+ *   hybrid1(), model1()  one row of the closed form on the DP5 sensitivity, with x_nom the
+ *                 caller's (HybridLinearizer: the FMU's step) or the DP5 centre (ModelLinearizer).
  *
  * Every operation follows the numpy code in the same order, NaN/inf semantics included
  * (np.minimum/np.maximum propagate NaN, np.fmin does not, argmax picks the first NaN), so a row
@@ -668,6 +670,44 @@ static PyObject *py_worst_case1(PyObject *self, PyObject *const *args, Py_ssize_
     return Py_BuildValue("(dddL)", J, w[0], w[1], (long long)facet);
 }
 
+/* One row of the closed form on the DP5 sensitivity S at `substeps` from (x, Tc); x_nom is
+ * the caller's (xn non-NULL: hybrid1) or the DP5 centre (xn NULL: model1, written back to xn_out). */
+static double closed_from_sensitivity(const Model *m, long substeps, const double x[NX], double Tc,
+                                      const double *xn, double xn_out[NX], double w[NW],
+                                      double xp[NX]) {
+    double xc[NX] = {x[0], x[1]}, Sc[NX][NW] = {{0, 0}, {0, 0}};
+    double kx[7][NX], kS[7][NX][NW], h = m->dt / (double)substeps;
+    aug_rhs(m, xc, Sc, Tc, kx[0], kS[0]);
+    for (long s = 0; s < substeps; s++) {
+        dp_step(m, h, Tc, xc, Sc, kx, kS, NULL, NULL);
+        memcpy(kx[0], kx[6], sizeof kx[0]);
+        memcpy(kS[0], kS[6], sizeof kS[0]);
+    }
+    xn_out[0] = xn ? xn[0] : xc[0];
+    xn_out[1] = xn ? xn[1] : xc[1];
+    int64_t facet;
+    double J = closed_row(m, xn_out, (const double (*)[NW])Sc, NULL, w, &facet);
+    xp[0] = xn_out[0] + (Sc[0][0] * w[0] + Sc[0][1] * w[1]);
+    xp[1] = xn_out[1] + (Sc[1][0] * w[0] + Sc[1][1] * w[1]);
+    return J;
+}
+
+/* The float arguments args[first .. first + k) into out; 0 on a Python error. */
+static int get_floats(PyObject *const *args, Py_ssize_t first, int k, double *out) {
+    for (int i = 0; i < k; i++) {
+        out[i] = PyFloat_AsDouble(args[first + i]);
+        if (out[i] == -1.0 && PyErr_Occurred()) return 0;
+    }
+    return 1;
+}
+
+static long get_substeps(PyObject *o) {
+    long substeps = PyLong_AsLong(o);
+    if (substeps < 1 && !PyErr_Occurred())
+        PyErr_SetString(PyExc_ValueError, "substeps must be >= 1");
+    return substeps;
+}
+
 /* hybrid1(cap, substeps, x0, x1, u, xn0, xn1) -> (J, w0, w1, xp0, xp1): one row of the closed
  * form on (x_nom from the caller, S from the DP5 sensitivity at `substeps`), no buffers */
 static PyObject *py_hybrid1(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -678,35 +718,39 @@ static PyObject *py_hybrid1(PyObject *self, PyObject *const *args, Py_ssize_t na
     }
     Model *m = get_model(args[0]);
     if (!m) return NULL;
-    long substeps = PyLong_AsLong(args[1]);
-    if (substeps < 1) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "substeps must be >= 1");
+    long substeps = get_substeps(args[1]);
+    if (substeps < 1) return NULL;
+    double in[5];
+    if (!get_floats(args, 2, 5, in)) return NULL;
+    double xn[NX], w[NW], xp[NX];
+    double J = closed_from_sensitivity(m, substeps, in, in[2], in + 3, xn, w, xp);
+    return Py_BuildValue("(ddddd)", J, w[0], w[1], xp[0], xp[1]);
+}
+
+/* model1(cap, substeps, x0, x1, u) -> (J, w0, w1, xp0, xp1, xn0, xn1): one row of the closed
+ * form on the model's own linearization (DP5 centre and sensitivity at `substeps`) */
+static PyObject *py_model1(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "model1() takes 5 arguments");
         return NULL;
     }
-    double in[5];
-    for (int k = 0; k < 5; k++) {
-        in[k] = PyFloat_AsDouble(args[k + 2]);
-        if (in[k] == -1.0 && PyErr_Occurred()) return NULL;
-    }
-    double xc[NX] = {in[0], in[1]}, Sc[NX][NW] = {{0, 0}, {0, 0}};
-    double kx[7][NX], kS[7][NX][NW], h = m->dt / (double)substeps, Tc = in[2];
-    aug_rhs(m, xc, Sc, Tc, kx[0], kS[0]);
-    for (long s = 0; s < substeps; s++) {
-        dp_step(m, h, Tc, xc, Sc, kx, kS, NULL, NULL);
-        memcpy(kx[0], kx[6], sizeof kx[0]);
-        memcpy(kS[0], kS[6], sizeof kS[0]);
-    }
-    double xn[NX] = {in[3], in[4]}, w[NW];
-    int64_t facet;
-    double J = closed_row(m, xn, (const double (*)[NW])Sc, NULL, w, &facet);
-    double xp0 = xn[0] + (Sc[0][0] * w[0] + Sc[0][1] * w[1]);
-    double xp1 = xn[1] + (Sc[1][0] * w[0] + Sc[1][1] * w[1]);
-    return Py_BuildValue("(ddddd)", J, w[0], w[1], xp0, xp1);
+    Model *m = get_model(args[0]);
+    if (!m) return NULL;
+    long substeps = get_substeps(args[1]);
+    if (substeps < 1) return NULL;
+    double in[3];
+    if (!get_floats(args, 2, 3, in)) return NULL;
+    double xn[NX], w[NW], xp[NX];
+    double J = closed_from_sensitivity(m, substeps, in, in[2], NULL, xn, w, xp);
+    return Py_BuildValue("(ddddddd)", J, w[0], w[1], xp[0], xp[1], xn[0], xn[1]);
 }
 
 static PyMethodDef methods[] = {
     {"hybrid1", (PyCFunction)(void (*)(void))py_hybrid1, METH_FASTCALL,
      "hybrid1(model, substeps, x0, x1, u, xn0, xn1) -> (J, w0, w1, xp0, xp1)"},
+    {"model1", (PyCFunction)(void (*)(void))py_model1, METH_FASTCALL,
+     "model1(model, substeps, x0, x1, u) -> (J, w0, w1, xp0, xp1, xn0, xn1)"},
     {"make", (PyCFunction)(void (*)(void))make, METH_FASTCALL, "make(floats, A, b) -> model"},
     {"enclosure", (PyCFunction)(void (*)(void))py_enclosure, METH_FASTCALL,
      "enclosure(model, n, x, u, x_c, S_c, rho, valid)"},

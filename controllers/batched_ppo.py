@@ -97,7 +97,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
 from controllers.ppo import CISPPO, PPOConfig, RewardNormalizer
 from plantsim import native
 from plantsim.config import ConfigError
-from plantsim.envs import scale_state, unscale_action
+from plantsim.envs import _InitialStates, scale_state, unscale_action
 from plantsim.spec import PlantSpec
 
 # the stacked MLPs' forward and backward in C (controllers/_mlp_fast.c), built by pip (optional)
@@ -306,6 +306,135 @@ def _base_env(venv: VecEnv) -> VecEnv:
     while isinstance(venv, VecEnvWrapper):
         venv = venv.venv
     return venv
+
+
+# -- snapshot entries: plain data in, checked on the way back -------------------------------------
+_SNAPSHOT_FORMAT = 2
+"""Format of :meth:`BatchedPPO.snapshot`: 2 holds plain data and numpy arrays only (1 held torch
+tensors, random-state tuples and sampler objects, which only pickle could store)."""
+_SCALES = ("returns", "mean", "var", "count")
+"""The reward-scale arrays of :class:`_RewardScales` a snapshot holds."""
+_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
+"""numpy bit generators an initial-state sampler's stream may be restored as."""
+
+
+def _entry(d: Any, key: Any, kind: type, where: str = "") -> Any:
+    """``d[key]``, which must be a ``kind`` (an ``int`` is never a ``bool`` here)."""
+    try:
+        value = d[key]
+    except (KeyError, IndexError, TypeError):
+        raise ConfigError(f"snapshot entry {where}[{key!r}] is missing") from None
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise ConfigError(
+            f"snapshot entry {where}[{key!r}] must be a {kind.__name__}, got {type(value).__name__}"
+        )
+    return value
+
+
+def _like(d: Any, key: Any, ref: NDArray[Any], where: str = "") -> NDArray[Any]:
+    """A writable copy of the array ``d[key]``, which must have ``ref``'s shape and dtype."""
+    a = _entry(d, key, np.ndarray, where)
+    if a.shape != ref.shape or a.dtype != ref.dtype:
+        raise ConfigError(
+            f"snapshot entry {where}[{key!r}] must be an array of shape {ref.shape} and dtype "
+            f"{ref.dtype}, got {a.shape} {a.dtype}"
+        )
+    return np.array(a, copy=True)
+
+
+def _listed(d: Any, key: Any, n: int, where: str = "") -> list[Any]:
+    """``d[key]``, which must be a list of ``n`` entries."""
+    value = _entry(d, key, list, where)
+    if len(value) != n:
+        raise ConfigError(
+            f"snapshot entry {where}[{key!r}] must have {n} entries, got {len(value)}"
+        )
+    return value
+
+
+def _count(d: Any, key: str, where: str = "") -> int:
+    """``d[key]``, which must be an integer >= 0."""
+    value = _entry(d, key, int, where)
+    if value < 0:
+        raise ConfigError(f"snapshot entry {where}[{key!r}] must be >= 0, got {value}")
+    return int(value)
+
+
+def _number(d: Any, key: str, where: str = "") -> float:
+    """``d[key]``, which must be a float (or an integer)."""
+    value = d.get(key) if isinstance(d, dict) else None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"snapshot entry {where}[{key!r}] must be a number, got {value!r}")
+    return float(value)
+
+
+def _floats(values: Any, where: str) -> list[float]:
+    """``values``, which must be a list of numbers, as floats."""
+    if not isinstance(values, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in values
+    ):
+        raise ConfigError(f"snapshot entry {where} must be a list of numbers")
+    return [float(v) for v in values]
+
+
+def _legacy_rng_state(r: np.random.RandomState) -> dict[str, Any]:
+    """The state of a legacy ``RandomState`` (SB3's minibatch order) as plain data."""
+    name, key, pos, has_gauss, cached = r.get_state(legacy=True)
+    return {
+        "bit_generator": str(name),
+        "key": np.asarray(key, dtype=np.uint32).copy(),
+        "pos": int(pos),
+        "has_gauss": int(has_gauss),
+        "cached_gaussian": float(cached),
+    }
+
+
+def _legacy_rng_from(d: Any, where: str) -> np.random.RandomState:
+    """A ``RandomState`` in the state :func:`_legacy_rng_state` described (checked)."""
+    if not isinstance(d, dict) or d.get("bit_generator") != "MT19937":
+        raise ConfigError(f"snapshot entry {where} must be an MT19937 state")
+    key = _like(d, "key", np.zeros(624, np.uint32), where)
+    pos = _count(d, "pos", where)
+    has_gauss = _count(d, "has_gauss", where)
+    cached = _number(d, "cached_gaussian", where)
+    if pos > 624 or has_gauss > 1:
+        raise ConfigError(f"snapshot entry {where} has pos {pos} / has_gauss {has_gauss}")
+    r = np.random.RandomState()  # noqa: NPY002  # SB3 shuffles with the legacy API
+    r.set_state(("MT19937", key, pos, has_gauss, cached))
+    return r
+
+
+def _sampler_state(s: _InitialStates | None) -> dict[str, Any] | None:
+    """An env instance's initial-state sampler as plain data (its region is the env's own)."""
+    if s is None:
+        return None
+    return {"rng": s._rng.bit_generator.state, "block": s._block.copy(), "i": int(s._i)}
+
+
+def _sampler_from(d: Any, region: Any, where: str) -> _InitialStates | None:
+    """The sampler :func:`_sampler_state` described, drawing from ``region`` (checked)."""
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise ConfigError(f"snapshot entry {where} must be a sampler state or None")
+    rng = d.get("rng")
+    if not isinstance(rng, dict) or rng.get("bit_generator") not in _BIT_GENERATORS:
+        names = ", ".join(_BIT_GENERATORS)
+        raise ConfigError(f"snapshot entry {where}['rng'] must be the state of one of {names}")
+    bit_generator = getattr(np.random, rng["bit_generator"])()
+    try:
+        bit_generator.state = rng
+    except (TypeError, ValueError, KeyError, OverflowError) as e:
+        raise ConfigError(f"snapshot entry {where}['rng'] is not a valid state: {e}") from None
+    block = _entry(d, "block", np.ndarray, where)
+    if block.ndim != 2 or block.dtype != np.float64:
+        raise ConfigError(f"snapshot entry {where}['block'] must be a 2-d float64 array")
+    i = _count(d, "i", where)
+    if i > len(block):
+        raise ConfigError(f"snapshot entry {where}['i'] = {i} is past its block of {len(block)}")
+    s = _InitialStates(region, np.random.Generator(bit_generator))
+    s._block, s._i = np.array(block, copy=True), i
+    return s
 
 
 class _ChainedInfos(Sequence[dict[str, Any]]):
@@ -863,7 +992,7 @@ class BatchedPPO:
 
     # -- snapshots: resuming a long run -----------------------------------------------------------
     def snapshot(self) -> dict[str, Any]:
-        """Everything needed to continue training exactly as if never stopped (picklable).
+        """Everything needed to continue training exactly as if never stopped, as plain data.
 
         Taken between :meth:`train` calls; ``restore(snapshot)`` on a fresh trainer (same env
         type and size, config and seeds) followed by ``train(m)`` equals ``train(m)`` here (tested,
@@ -872,6 +1001,11 @@ class BatchedPPO:
         a :class:`~plantsim.envs.CISVecEnv` or a :class:`ConcatVecEnv` of them, every instance at
         the start of an episode (the case after every rollout when episodes last ``n_steps``
         steps and do not terminate early, as in all the studies).
+
+        The snapshot is a tree of dicts, lists, strings, numbers, booleans, None and numpy arrays
+        of numbers or booleans only (torch tensors and random states as arrays), so it can be
+        stored as JSON plus arrays (:func:`studies.sweep.save_task_state`): nothing in it needs
+        pickle to be read back.
 
         Raises:
             ConfigError: the env is of another type, or an episode is under way.
@@ -884,20 +1018,36 @@ class BatchedPPO:
             )
         opt, sc = self._opt, self._scales
         return {
-            "format": 1,
-            "seeds": list(self.seeds),
+            "format": _SNAPSHOT_FORMAT,
+            "seeds": [int(s) for s in self.seeds],
             "config": repr(self.config),
-            "flat": self._net.flat.clone(),
-            "adam": (opt.steps, opt.exp_avg.clone(), opt.exp_avg_sq.clone()),
-            "scales": (sc.returns.copy(), sc.mean.copy(), sc.var.copy(), sc.count.copy()),
-            "gens": [g.get_state() for g in self._gens],
-            "perm": [r.get_state() for r in self._perm_rngs],
-            "counts": (self._episodes_done, self._n_updates, self._started),
-            "seconds": (self.seconds_rollout, self.seconds_update),
-            "scores": [list(x) for x in self.episode_scores],
-            "last": (self._last_obs.copy(), self._last_starts.copy()),
+            "flat": self._net.flat.detach().numpy().copy(),
+            "adam": {
+                "steps": int(opt.steps),
+                "exp_avg": opt.exp_avg.detach().numpy().copy(),
+                "exp_avg_sq": opt.exp_avg_sq.detach().numpy().copy(),
+            },
+            "scales": {k: getattr(sc, k).copy() for k in _SCALES},
+            "gens": [g.get_state().numpy().copy() for g in self._gens],
+            "perm": [_legacy_rng_state(r) for r in self._perm_rngs],
+            "counts": {
+                "episodes_done": int(self._episodes_done),
+                "n_updates": int(self._n_updates),
+                "started": bool(self._started),
+            },
+            "seconds": {
+                "rollout": float(self.seconds_rollout),
+                "update": float(self.seconds_update),
+            },
+            "scores": [[float(v) for v in x] for x in self.episode_scores],
+            "last": {"obs": self._last_obs.copy(), "starts": self._last_starts.copy()},
             "env": [
-                (list(p._samplers), p._x.copy(), list(p.episode_scores), list(p._seeds))
+                {
+                    "samplers": [_sampler_state(s) for s in p._samplers],
+                    "x": p._x.copy(),
+                    "episode_scores": [float(v) for v in p.episode_scores],
+                    "seeds": [None if s is None else int(s) for s in p._seeds],
+                }
                 for p in parts
             ],
         }
@@ -905,46 +1055,100 @@ class BatchedPPO:
     def restore(self, snap: dict[str, Any]) -> None:
         """Continue from :meth:`snapshot` ``snap`` (this trainer must not have trained yet).
 
+        Every entry is checked — its type, and every array's shape and dtype against this
+        trainer's own — before anything is changed: a snapshot that fails a check leaves the
+        trainer as it was.
+
         Raises:
-            ConfigError: ``snap`` is from other seeds or another config, or this trainer trained.
+            ConfigError: ``snap`` is from other seeds or another config, of another form (an
+                entry missing, of another type, an array of another shape or dtype: the message
+                names the entry), or this trainer trained.
         """
         if self._started or self._episodes_done:
             raise ConfigError("restore needs a fresh trainer; this one has trained already")
-        if snap.get("format") != 1 or snap["seeds"] != self.seeds:
+        if not isinstance(snap, dict) or snap.get("format") != _SNAPSHOT_FORMAT:
+            got = snap.get("format") if isinstance(snap, dict) else type(snap).__name__
+            raise ConfigError(f"snapshot format {got!r} is not {_SNAPSHOT_FORMAT}")
+        if snap.get("seeds") != [int(s) for s in self.seeds]:
             raise ConfigError(
                 f"snapshot is of seeds {snap.get('seeds')}, this trainer has {self.seeds}"
             )
-        if snap["config"] != repr(self.config):
+        if snap.get("config") != repr(self.config):
             raise ConfigError("snapshot was taken with another PPOConfig")
         parts = self._env_parts()
-        if len(parts) != len(snap["env"]) or any(
-            len(p._x) != len(e[1]) for p, e in zip(parts, snap["env"], strict=False)
+        envs = _entry(snap, "env", list)
+        if len(parts) != len(envs) or any(
+            not isinstance(e, dict) or len(p._x) != len(_entry(e, "x", np.ndarray))
+            for p, e in zip(parts, envs, strict=False)
         ):
             raise ConfigError("snapshot was taken on an env of other parts or sizes")
-        self._net.flat.copy_(snap["flat"])
-        steps, m, v = snap["adam"]
+        S = len(self.seeds)
+        opt, sc = self._opt, self._scales
+        flat = _like(snap, "flat", self._net.flat.numpy())
+        adam = _entry(snap, "adam", dict)
+        steps = _count(adam, "steps", "adam")
+        m = _like(adam, "exp_avg", opt.exp_avg.numpy(), "adam")
+        v = _like(adam, "exp_avg_sq", opt.exp_avg_sq.numpy(), "adam")
+        scales = _entry(snap, "scales", dict)
+        sc_new = {k: _like(scales, k, getattr(sc, k), "scales") for k in _SCALES}
+        gens = _listed(snap, "gens", S)
+        gen_states = [
+            _like(gens, i, g.get_state().numpy(), "gens") for i, g in enumerate(self._gens)
+        ]
+        perms = [_legacy_rng_from(p, f"perm[{i}]") for i, p in enumerate(_listed(snap, "perm", S))]
+        counts = _entry(snap, "counts", dict)
+        episodes_done = _count(counts, "episodes_done", "counts")
+        n_updates = _count(counts, "n_updates", "counts")
+        started = _entry(counts, "started", bool, "counts")
+        seconds = _entry(snap, "seconds", dict)
+        t_rollout = _number(seconds, "rollout", "seconds")
+        t_update = _number(seconds, "update", "seconds")
+        scores = [_floats(s, f"scores[{j}]") for j, s in enumerate(_listed(snap, "scores", S))]
+        last = _entry(snap, "last", dict)
+        obs = _like(last, "obs", self._last_obs, "last")
+        starts = _like(last, "starts", self._last_starts, "last")
+        env_new = []
+        for i, (p, e) in enumerate(zip(parts, envs, strict=True)):
+            where = f"env[{i}]"
+            samplers = _listed(e, "samplers", len(p._x), where)
+            seeds = _listed(e, "seeds", len(p._x), where)
+            if not all(
+                s is None or (isinstance(s, int) and not isinstance(s, bool)) for s in seeds
+            ):
+                raise ConfigError(f"snapshot entry {where}['seeds'] must hold integers or None")
+            env_new.append(
+                (
+                    [
+                        _sampler_from(s, p._rules.init_region, f"{where}['samplers'][{k}]")
+                        for k, s in enumerate(samplers)
+                    ],
+                    _like(e, "x", p._x, where),
+                    _floats(_entry(e, "episode_scores", list, where), f"{where}['episode_scores']"),
+                    list(seeds),
+                )
+            )
+        # every entry checked: apply
+        self._net.flat.copy_(th.from_numpy(flat))
         self._opt.steps = steps
-        self._opt.exp_avg.copy_(m)
-        self._opt.exp_avg_sq.copy_(v)
-        sc = self._scales
-        sc.returns, sc.mean, sc.var, sc.count = (a.copy() for a in snap["scales"])
-        for g, st in zip(self._gens, snap["gens"], strict=True):
-            g.set_state(st)
-        for r, st in zip(self._perm_rngs, snap["perm"], strict=True):
-            r.set_state(st)
-        self._episodes_done, self._n_updates, self._started = snap["counts"]
-        self.seconds_rollout, self.seconds_update = snap["seconds"]
-        self.episode_scores = [list(x) for x in snap["scores"]]
-        obs, starts = snap["last"]
-        self._last_obs, self._last_starts = obs.copy(), starts.copy()
-        for p, (samplers, x, scores, seeds) in zip(parts, snap["env"], strict=True):
-            p._samplers = list(samplers)
-            p._seeds = list(seeds)
+        self._opt.exp_avg.copy_(th.from_numpy(m))
+        self._opt.exp_avg_sq.copy_(th.from_numpy(v))
+        for k, a in sc_new.items():
+            setattr(sc, k, a)
+        for g, st in zip(self._gens, gen_states, strict=True):
+            g.set_state(th.from_numpy(st))
+        self._perm_rngs = perms
+        self._episodes_done, self._n_updates, self._started = episodes_done, n_updates, started
+        self.seconds_rollout, self.seconds_update = t_rollout, t_update
+        self.episode_scores = scores
+        self._last_obs, self._last_starts = obs, starts
+        for p, (samplers_new, x, env_scores, seeds_new) in zip(parts, env_new, strict=True):
+            p._samplers = samplers_new
+            p._seeds = seeds_new
             p.plant.reset(x)  # as the env's own reset after an episode
-            p._x = np.asarray(x, dtype=np.float64).copy()
+            p._x = x
             p._k[:] = 0
             p._score[:] = 0.0
-            p.episode_scores = list(scores)
+            p.episode_scores = env_scores
 
     def _env_parts(self) -> list[Any]:
         from plantsim.envs import CISVecEnv

@@ -24,8 +24,10 @@ needed to act).
 from __future__ import annotations
 
 import io
+import operator
 import os
 import random
+import struct
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -45,7 +47,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import scale_action, scale_state, unscale_action
 from plantsim.io import CorruptFileError, read_json, write_bytes_atomic, write_json_atomic
-from plantsim.spec import PlantSpec
+from plantsim.spec import PlantSpec, SpecError
 
 __all__ = ["PPOConfig", "CISPPO", "PPOController", "RewardNormalizer", "unchecked_distributions"]
 
@@ -331,11 +333,23 @@ class CISPPO:
         """Deterministic input ``u`` ``(n_u,)`` for one state ``x`` ``(n_x,)`` — the fast path.
 
         The policy mean evaluated in numpy (float64) from a snapshot of the actor's weights, taken
-        again after every :meth:`train` / :meth:`update` / :meth:`online_update`; it agrees with
-        :meth:`act_batch` (torch, float32) to float32 round-off (tested) at a fraction of the cost
-        of a torch call for one state (``benchmarks/bench_supervisor.py``).
+        again whenever one of the actor's torch parameters changed (:meth:`train`,
+        :meth:`update`, :meth:`online_update`, a ``load_state_dict``: torch's version counters,
+        see ``_NumpyActor``); it agrees with :meth:`act_batch` (torch, float32) to float32
+        round-off (tested) at a fraction of the cost of a torch call for one state
+        (``benchmarks/bench_supervisor.py``).
+
+        Raises:
+            SpecError: ``x`` is not of shape ``(n_x,)``.
         """
-        return self._actor().act(x)
+        actor = self._np_actor  # _actor() inlined (this is the supervisor's every step)
+        if (
+            actor is None
+            or actor.policy is not self.model.policy
+            or tuple(map(_VERSION, actor._params)) != actor._versions
+        ):
+            actor = self._actor()
+        return actor.act(x)
 
     def sample(self, x: ArrayLike, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
         """``n`` inputs ``(n, n_u)`` drawn from the stochastic policy at one state ``x``.
@@ -349,9 +363,11 @@ class CISPPO:
         return unscale_action(a, self.spec.U)
 
     def _actor(self) -> _NumpyActor:
-        if self._np_actor is None:
-            self._np_actor = _NumpyActor(self.model.policy, self.spec)
-        return self._np_actor
+        """The numpy actor, a new snapshot whenever the policy's parameters changed."""
+        actor, policy = self._np_actor, self.model.policy
+        if actor is None or actor.stale(policy):
+            actor = self._np_actor = _NumpyActor(policy, self.spec)
+        return actor
 
     def as_controller(self) -> PPOController:
         """This policy as a :class:`~controllers.base.Controller` (deterministic action)."""
@@ -625,9 +641,22 @@ def _restore_rng(state: tuple[Any, Any, Any]) -> None:
     random.setstate(state[2])
 
 
+_VERSION = operator.attrgetter("_version")
+"""A torch tensor's version counter (bumped by every in-place change)."""
+_array, _dot, _add, _tanh = np.array, np.dot, np.add, np.tanh
+_F64 = np.dtype(np.float64)
+
+
 class _NumpyActor:
     """The deterministic policy ``μ(o)`` of an SB3 ``MlpPolicy`` (tanh MLP, then ``action_net``)
-    evaluated with numpy from a snapshot of its weights, and the state-independent std."""
+    evaluated with numpy from a snapshot of its weights, and the state-independent std.
+
+    The snapshot knows the torch parameters it was taken from and their version counters (torch
+    bumps a tensor's counter on every in-place change: optimizer steps, ``load_state_dict``,
+    ``copy_``, ``add_`` under ``no_grad``); :meth:`stale` says when any of them changed, so the
+    agent takes a new one before acting (writes through ``param.data`` bypass the counter, as
+    they bypass autograd, and are not seen).
+    """
 
     def __init__(self, policy: Any, spec: PlantSpec) -> None:
         layers = [mod for mod in policy.mlp_extractor.policy_net if isinstance(mod, th.nn.Linear)]
@@ -635,6 +664,11 @@ class _NumpyActor:
         if not all(isinstance(a, th.nn.Tanh) for a in acts) or len(acts) != len(layers):
             raise TypeError("the fast actor expects a tanh MLP policy (SB3 MlpPolicy default)")
         layers.append(policy.action_net)
+        self.policy = policy
+        self._params = tuple(
+            [t for lay in layers for t in (lay.weight, lay.bias)] + [policy.log_std]
+        )
+        self._versions = tuple(map(_VERSION, self._params))
         self._W = [lay.weight.detach().numpy().astype(np.float64).T.copy() for lay in layers]
         self._b = [lay.bias.detach().numpy().astype(np.float64).copy() for lay in layers]
         self.std = np.exp(policy.log_std.detach().numpy().astype(np.float64))
@@ -643,13 +677,56 @@ class _NumpyActor:
         self._o_scale, self._o_shift = 2.0 / X.width, -2.0 * X.lo / X.width - 1.0
         self._u_lo, self._u_half = U.lo, 0.5 * U.width
         self._n_x = spec.n_x
+        self._x_shape = (spec.n_x,)
+        # the same constants as Python floats, and the layers as (W, b) pairs: see act
+        self._scale_shift = tuple(zip(self._o_scale.tolist(), self._o_shift.tolist(), strict=True))
+        self._f32 = struct.Struct(f"{spec.n_x}f")
+        self._hidden = tuple(zip(self._W[:-1], self._b[:-1], strict=True))
+        self._W_out = self._W[-1]
+        self._out = tuple(
+            zip(self._b[-1].tolist(), self._u_lo.tolist(), self._u_half.tolist(), strict=True)
+        )
+
+    def stale(self, policy: Any) -> bool:
+        """True when ``policy`` is not the snapshot's or one of its actor parameters changed."""
+        return policy is not self.policy or tuple(map(_VERSION, self._params)) != self._versions
 
     def act(self, x: ArrayLike) -> NDArray[np.float64]:
-        """The deterministic input (physical units) at one state ``x`` ``(n_x,)``."""
-        h = np.asarray(x, dtype=np.float64)
-        if h.shape != (self._n_x,):
-            raise ValueError(f"a state of shape ({self._n_x},) is expected, got {h.shape}")
+        """The deterministic input (physical units) at one state ``x`` ``(n_x,)``.
+
+        The arithmetic is that of :meth:`act_reference`, operation for operation, so the bits are
+        the same (tested on many states): the elementwise steps on a handful of numbers are made
+        on Python floats (IEEE doubles, rounded as numpy rounds), the observation is rounded to
+        float32 by ``struct`` (C's cast, as numpy's), the layers are numpy's ``dot`` (the BLAS
+        matrix-vector product ``@`` calls) with the bias and tanh written in place.
+        """
+        h = x if type(x) is np.ndarray and x.dtype is _F64 else np.asarray(x, dtype=np.float64)
+        if h.shape != self._x_shape:
+            raise SpecError(f"a state of shape ({self._n_x},) is expected, got {h.shape}")
         # the observation is float32 in SB3; rounding it the same way keeps act == act_batch
+        o = [v * s + c for v, (s, c) in zip(h.tolist(), self._scale_shift, strict=True)]
+        f32 = self._f32
+        try:
+            h = _array(f32.unpack(f32.pack(*o)))
+        except OverflowError:  # beyond float32's range: numpy's cast gives inf, as SB3's does
+            h = _array(o).astype(np.float32).astype(np.float64)
+        for W, b in self._hidden:
+            h = _dot(h, W)
+            _add(h, b, out=h)
+            _tanh(h, out=h)
+        return _array(
+            [
+                lo + (min(max(v + b, -1.0), 1.0) + 1.0) * half
+                for v, (b, lo, half) in zip(_dot(h, self._W_out).tolist(), self._out, strict=True)
+            ]
+        )
+
+    def act_reference(self, x: ArrayLike) -> NDArray[np.float64]:
+        """:meth:`act` written plainly in numpy arrays: the reference the fast path is tested
+        against (bit for bit)."""
+        h = np.asarray(x, dtype=np.float64)
+        if h.shape != self._x_shape:
+            raise SpecError(f"a state of shape ({self._n_x},) is expected, got {h.shape}")
         h = (h * self._o_scale + self._o_shift).astype(np.float32).astype(np.float64)
         last = len(self._W) - 1
         for i in range(len(self._W)):

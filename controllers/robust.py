@@ -118,6 +118,7 @@ __all__ = [
     "HybridLinearizer",
     "Linearizer",
     "MILPCheck",
+    "ModelLinearizer",
     "SensitivityModel",
     "SoundCheck",
     "WorstCaseError",
@@ -177,6 +178,13 @@ class Linearizer(Protocol):
         ...
 
 
+def _predict_anywhere(model_plant: Any) -> None:
+    """A plant reserved for prediction predicts from any state (a check may be asked about a
+    state outside ``X``): lift its refusal of resets outside ``X`` where it has one."""
+    if isinstance(getattr(type(model_plant), "allow_outside", None), property):
+        model_plant.allow_outside = True
+
+
 class FMULinearizer:
     """``f(x, u, 0)`` from a second FMU instance and ``S`` by central differences on it.
 
@@ -211,6 +219,7 @@ class FMULinearizer:
                     f"FMULinearizer needs a plant with {name}(); got {type(model_plant).__name__}"
                 )
         self.plant = model_plant
+        _predict_anywhere(model_plant)
         self.spec = model_plant.spec
         self.rel_step = float(rel_step)
         W = self.spec.W
@@ -289,6 +298,7 @@ class HybridLinearizer:
                     f"got {type(model_plant).__name__}"
                 )
         self.plant = model_plant
+        _predict_anywhere(model_plant)
         self.spec = model_plant.spec
         if not _is_c_cstr(self.spec):
             raise SpecError(
@@ -326,6 +336,64 @@ class HybridLinearizer:
             "kind": "fmu_step_and_model_sensitivity",
             "fmu": str(path) if path else None,
             "sensitivity": {"model": "cstr", "params": self.params.to_dict(), "method": "dp5"},
+            "substeps": self.substeps,
+            "tolerance": self.tolerance,
+        }
+
+
+class ModelLinearizer:
+    """``f(x, u, 0)`` and ``S = ∂f/∂w`` both from the CSTR model in C: no FMU call.
+
+    Per row: ``substeps`` fixed Dormand–Prince 5 steps of the state and its variational equation
+    ``Σ' = J_x Σ + J_w``, ``Σ(0) = 0`` (:mod:`controllers._robust_fast`, the code of
+    :class:`HybridLinearizer`'s ``S``, which also gives the centre). The paper's method
+    linearizes its model; this is that model, the plant FMU's ODE, integrated by a fixed-step
+    method instead of the FMU's adaptive one. The centre's distance to the FMU's step is measured
+    by ``tests/controllers/test_robust.py`` on random ``(x, u)`` in the RCIS (it must stay below
+    1e-8 in scaled units, a thousandth of the closed form's ``tolerance``), and the closed form's
+    cost with it by ``benchmarks/bench_robust.py``.
+
+    Args:
+        spec: the plant's spec (the CSTR's shapes: 2 states, 1 input, 2 disturbances).
+        params: the CSTR parameters (the paper's by default); they must be the plant's.
+        substeps: DP5 steps per sampling period (count, >= 1).
+
+    Raises:
+        SpecError: not the CSTR's shapes, the C extension not built, or ``substeps`` not a
+            positive integer.
+    """
+
+    tolerance = FMUModel.tolerance
+
+    def __init__(
+        self, spec: PlantSpec, params: CSTRParameters | None = None, substeps: int = 10
+    ) -> None:
+        if not (isinstance(substeps, int) and not isinstance(substeps, bool) and substeps >= 1):
+            raise SpecError(f"substeps must be a positive integer, got {substeps!r}")
+        if not _is_c_cstr(spec):
+            raise SpecError(
+                "ModelLinearizer needs the CSTR's shapes (2 states, 1 input, 2 disturbances) "
+                f"and the built extension controllers._robust_fast; got {spec.name!r} "
+                f"({spec.n_x}, {spec.n_u}, {spec.n_w})"
+                + ("" if _robust_fast is not None else ", extension not built")
+            )
+        self.spec = spec
+        self.params = params if params is not None else CSTRParameters()
+        self.substeps = substeps
+        self._c = _c_model(self.params, spec, CISConfig(), np.zeros((1, 2)), np.zeros(1))
+
+    def linearize(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> AffinePrediction:
+        n = len(x)
+        x_nom, S = np.empty((n, 2)), np.empty((n, 2, 2))
+        _robust_fast.sensitivity(
+            self._c, n, self.substeps, np.ascontiguousarray(x), np.ascontiguousarray(u), x_nom, S
+        )
+        return AffinePrediction(x_nom, S)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "model_dp5_state_and_sensitivity",
+            "model": {"plant": "cstr", "params": self.params.to_dict(), "method": "dp5"},
             "substeps": self.substeps,
             "tolerance": self.tolerance,
         }
@@ -560,8 +628,8 @@ class ClosedFormCheck:
     remainder is ignored (see :class:`SoundCheck`).
 
     Args:
-        linearizer: source of ``f(x, u, 0)`` and ``S`` (:class:`FMULinearizer`,
-            :class:`CasadiLinearizer`).
+        linearizer: source of ``f(x, u, 0)`` and ``S`` (:class:`ModelLinearizer`,
+            :class:`HybridLinearizer`, :class:`FMULinearizer`, :class:`CasadiLinearizer`).
         region: the safe set ``R`` (the RCIS polytope).
         tolerance: required scaled margin; the linearizer's ``tolerance`` if None.
     """
@@ -576,9 +644,10 @@ class ClosedFormCheck:
         # the same closed form in C (controllers._robust_fast) for 2 states and 2 disturbances;
         # with the hybrid linearizer, one row is fused: FMU step, then S and J* in one C call
         hybrid = isinstance(linearizer, HybridLinearizer)
+        own = isinstance(linearizer, ModelLinearizer)
         self._c = (
             _c_model(
-                linearizer.params if hybrid else CSTRParameters(),  # type: ignore[attr-defined]
+                linearizer.params if hybrid or own else CSTRParameters(),  # type: ignore[attr-defined]
                 self.spec,
                 CISConfig(),
                 self._facets.A,
@@ -590,6 +659,7 @@ class ClosedFormCheck:
         if self._c is None and (self.spec.n_x, self.spec.n_w) == (2, 2):
             native.note_fallback("controllers._robust_fast")  # C would have applied: numpy
         self._hybrid = hybrid and self._c is not None
+        self._own = own and self._c is not None  # the model's linearization, fused in one call
 
     def worst_case(self, pred: AffinePrediction) -> Verdict:
         """The verdict for given linearizations (no model evaluation)."""
@@ -617,6 +687,20 @@ class ClosedFormCheck:
 
     def check(self, x: ArrayLike, u: ArrayLike) -> Verdict:
         xa, ua = _rows(self.spec, x, u)
+        if self._own and len(xa) == 1:  # linearize + worst_case in one C call, the same numbers
+            z = xa[0].tolist()
+            J, w0, w1, p0, p1, _, _ = _robust_fast.model1(
+                self._c,
+                self.linearizer.substeps,
+                z[0],
+                z[1],
+                float(ua[0, 0]),  # type: ignore[attr-defined]
+            )
+            m = -J
+            return Verdict(
+                np.array([m >= self.tolerance]), np.array([[p0, p1]]), np.array([m]),
+                np.array([[w0, w1]]),
+            )  # fmt: skip
         if self._hybrid and len(xa) == 1:  # the same numbers as linearize + worst_case, fused
             lin = self.linearizer
             lin.plant.reset(xa[0])  # type: ignore[attr-defined]
@@ -1285,8 +1369,10 @@ class SoundCheck:
         config: the enclosure settings (``substeps``, ``pad_factor``, ``pad_abs``,
             ``region_margin``, ``enclosure_tries``, ``jacobian_inflation``); the set
             computation's defaults (:class:`~plantsim.invariance.CISConfig`) if None.
-        backend: ``"auto"`` (C for the paper's CSTR when the extension is built, else numpy),
-            ``"c"`` (an error if it does not apply) or ``"numpy"``.
+        backend: ``"auto"`` (C for the paper's CSTR when the extension is built; for a plant
+            definition's ``DerivedSensitivityModel`` the C code generated and compiled at run
+            time by :mod:`controllers.sound_codegen` when a compiler works; else numpy, saying
+            why once), ``"c"``, ``"generated"`` (errors if they do not apply) or ``"numpy"``.
         widen: how a failing Picard test grows the a-priori box (:func:`affine_enclosure`):
             ``"all"`` (the default, the C code's) or ``"failed"`` (numpy only; for plants whose
             disturbance reaches some states only through the coupling, e.g. Van de Vusse).
@@ -1334,8 +1420,8 @@ class SoundCheck:
             raise SpecError(f"widen must be one of {', '.join(WIDENINGS)}, got {widen!r}")
         self.widen = widen
         c_ok = _robust_fast is not None and _c_applies(model, self.spec, widen)
-        if backend not in ("auto", "c", "numpy"):
-            raise SpecError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+        if backend not in ("auto", "c", "generated", "numpy"):
+            raise SpecError(f"backend must be 'auto', 'c', 'generated' or 'numpy', got {backend!r}")
         if backend == "c" and not c_ok:
             raise SpecError(
                 "backend 'c' needs the built extension controllers._robust_fast, the CSTR "
@@ -1351,10 +1437,32 @@ class SoundCheck:
             if self.backend == "c"
             else None
         )
+        self._gen = None  # the generated C code (controllers.sound_codegen) for other models
+        if backend == "generated" or (backend == "auto" and self.backend == "numpy"):
+            from controllers import sound_codegen as sg
+
+            if backend == "generated" and not sg.applies(model):
+                raise SpecError(
+                    "backend 'generated' needs a plant definition's DerivedSensitivityModel "
+                    f"(PlantDefinition.sensitivity_model()), got {type(model).__name__}"
+                )
+            if sg.applies(model):
+                try:
+                    gen = sg.compiled(model)  # type: ignore[arg-type]
+                except sg.GeneratedCodeError as e:
+                    if backend == "generated":
+                        raise
+                    sg.note_fallback(str(e))
+                else:
+                    self._gen = sg.SoundKernel(gen, self.config, self._facets.A,
+                                               self._facets.b, widen)  # fmt: skip
+                    self.backend = "generated"
 
     def enclosure(self, x: ArrayLike, u: ArrayLike) -> AffineEnclosure:
         """The affine enclosure of every row (see the class docstring)."""
         xa, ua = _check_inputs(self.spec, x, u)
+        if self._gen is not None:
+            return AffineEnclosure(*self._gen.enclosure(xa, ua))
         if self._c is None:
             return affine_enclosure(self.model, xa, ua, self.config, widen=self.widen)
         xa, ua = np.ascontiguousarray(xa), np.ascontiguousarray(ua)
@@ -1372,6 +1480,9 @@ class SoundCheck:
             margin, x_pred, w = np.empty(n), np.empty((n, 2)), np.empty((n, 2))
             valid = np.empty(n, dtype=np.uint8)
             _robust_fast.sound(self._c, n, xa, ua, margin, x_pred, w, valid)
+            return Verdict(margin >= self.tolerance, x_pred, margin, w)
+        if self._gen is not None:
+            margin, x_pred, w, _ = self._gen.check(*_rows(self.spec, x, u))
             return Verdict(margin >= self.tolerance, x_pred, margin, w)
         enc = self.enclosure(x, u)
         pred = AffinePrediction(enc.x_c, enc.S_c)
@@ -1393,6 +1504,7 @@ class SoundCheck:
         return {
             "kind": "worst_case_sound",
             "backend": self.backend,
+            **({"generated": self._gen.describe()} if self._gen is not None else {}),
             "widen": self.widen,
             "tolerance": self.tolerance,
             "model": self.model.to_dict(),

@@ -36,6 +36,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -119,10 +120,44 @@ class OneStepModel(Protocol):
         ...
 
 
+_F64 = np.dtype(np.float64)
+_ND = np.ndarray
+_new_object = object.__new__
+
+
+def _verdict(
+    safe: NDArray[np.bool_],
+    x_pred: NDArray[np.float64],
+    margin: NDArray[np.float64],
+    w_worst: NDArray[np.float64],
+) -> Verdict:
+    """``Verdict(...)`` without the frozen dataclass's per-field ``object.__setattr__`` (a µs of
+    the supervisor's safe step): the same fields, the same immutable object."""
+    v = _new_object(Verdict)
+    v.__dict__.update(safe=safe, x_pred=x_pred, margin=margin, w_worst=w_worst)
+    return v
+
+
 def as_batch(
     spec: PlantSpec, x: ArrayLike, u: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(x, u)`` as float64 batches ``(n, n_x)``, ``(n, n_u)``; a clear error for bad input."""
+    """``(x, u)`` as float64 batches ``(n, n_x)``, ``(n, n_u)``; a clear error for bad input.
+
+    Views where the input already is float64 (``x[None]`` for one state), as ``np.asarray``.
+    """
+    # one float64 pair (the supervisor's step): the same views as below without the general
+    # path's calls; a sum of finite numbers is finite unless it overflows, and then (as for any
+    # NaN or inf) the exact test below decides
+    if (
+        type(x) is _ND
+        and type(u) is _ND
+        and x.dtype is _F64
+        and u.dtype is _F64
+        and x.shape == (len(spec.state_names),)
+        and u.shape == (len(spec.input_names),)
+        and math.isfinite(sum(x.tolist()) + sum(u.tolist()))
+    ):
+        return x[None], u[None]
     xa = np.asarray(x, dtype=np.float64)
     ua = np.asarray(u, dtype=np.float64)
     if xa.ndim == 1:
@@ -146,6 +181,9 @@ def as_batch(
     return xa, ua
 
 
+_minimum_reduce = np.minimum.reduce
+
+
 class _ScaledFacets:
     """``R``'s facets in the scaled coordinates of the module docstring, precomputed."""
 
@@ -158,9 +196,11 @@ class _ScaledFacets:
         scale = 1.0 / np.linalg.norm(region.A * spec.X.width, axis=1)
         self.A = region.A * scale[:, None]
         self.b = region.b * scale
+        self._AT = self.A.T  # the view ``A.T`` makes (same strides, same products)
 
     def margin(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.min(self.b - z @ self.A.T, axis=-1)
+        # ``np.min(..., axis=-1)`` is this reduction behind a Python wrapper
+        return _minimum_reduce(self.b - z @ self._AT, axis=-1)
 
 
 def scaled_margin(region: Polytope, spec: PlantSpec, z: ArrayLike) -> NDArray[np.float64]:
@@ -190,6 +230,8 @@ class FMUModel:
 
     def __init__(self, model_plant: Plant) -> None:
         self.plant = model_plant
+        # a prediction from any state asked about (one outside X included) is not a plant run
+        model_plant.allow_outside = True  # type: ignore[attr-defined]
         self.spec = model_plant.spec
         self._at: bytes | None = None  # the state the instance is in, if known exactly
 
@@ -198,6 +240,15 @@ class FMUModel:
     ) -> NDArray[np.float64]:
         out = np.empty_like(x)
         p = self.plant
+        if len(x) == 1:  # the supervisor's step: the loop below for one row, fewer calls
+            key = x.tobytes()  # C-order bytes: those of the contiguous row below
+            if key != self._at:
+                self._at = None
+                p.reset(np.ascontiguousarray(x[0]))
+            self._at = None
+            out[0] = p.step(u[0], None if w is None else w[0])
+            self._at = out.tobytes()
+            return out
         for i in range(len(x)):
             xi = np.ascontiguousarray(x[i])
             # Online, the next x is usually the bits this instance already holds (the plant
@@ -258,7 +309,7 @@ class NominalCheck:
         x_pred = self.model.predict(xa, ua, None)
         margin = self._facets.margin(x_pred)
         w = self._zeros_w if len(xa) == 1 else np.zeros((len(xa), self.spec.n_w))
-        return Verdict(margin >= self.tolerance, x_pred, margin, w)
+        return _verdict(margin >= self.tolerance, x_pred, margin, w)
 
     def describe(self) -> dict[str, Any]:
         return {

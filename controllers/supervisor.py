@@ -479,7 +479,8 @@ class SafetySupervisor:
         )
 
     def _state(self, x: ArrayLike) -> NDArray[np.float64]:
-        xa = np.asarray(x, dtype=np.float64)
+        # np.asarray returns a float64 array itself: skip the call for it (the runner's case)
+        xa = x if type(x) is np.ndarray and x.dtype is _F64 else np.asarray(x, dtype=np.float64)
         # a sum is finite only if every term is (an overflow falls through to the exact test)
         if xa.shape != self._x_shape or not (
             math.isfinite(sum(xa.tolist())) or np.isfinite(xa).all()

@@ -2,12 +2,14 @@
 
 Every component keeps its settings in a frozen dataclass next to it. ``from_dict`` is the one way
 user data (presets, JSON files, CLI overrides) becomes such a config: an unknown key is an error
-that names it and lists the valid ones, and nested dataclass fields are built recursively.
+that names it and lists the valid ones, nested dataclass fields are built recursively, every
+``float`` field is finite and every seed within :data:`MAX_SEED`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from typing import Any, TypeVar
@@ -17,6 +19,11 @@ from plantsim.errors import PlantsimError
 __all__ = ["ConfigError", "from_dict", "to_dict", "replace_checked"]
 
 T = TypeVar("T")
+
+MAX_SEED = 2**31 - 1
+"""The largest seed a config takes (any field named ``seed`` or ``*_seed``): numpy's legacy
+seeding, which stable-baselines3 uses, takes ``< 2**32``; the margin leaves room for the run
+offsets ``seed + run``."""
 
 
 class ConfigError(PlantsimError, ValueError):
@@ -32,6 +39,17 @@ def to_dict(cfg: Any) -> Any:
     if isinstance(cfg, dict):
         return {k: to_dict(v) for k, v in cfg.items()}
     return cfg
+
+
+def _short(value: Any) -> str:
+    """``repr(value)``, an integer of more than 20 digits as ``~1.2e+21``."""
+    if isinstance(value, int) and abs(value) >= 10**20:
+        return (
+            f"~{float(value):.3g}"
+            if abs(value) < 10**308
+            else f"an integer of {len(str(abs(value)))} digits"
+        )
+    return repr(value)
 
 
 def _convert(tp: Any, value: Any, where: str) -> Any:
@@ -67,10 +85,21 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
+        try:
+            x = float(value)
+        except OverflowError:  # an int beyond float's range
+            x = math.inf
+        if not math.isfinite(x):
+            raise ConfigError(f"{where} must be a finite number, got {_short(value)}")
+        return x
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where} must be an integer, got {value!r}")
+        if where.rsplit(".", 1)[-1].endswith("seed") and not 0 <= value <= MAX_SEED:
+            raise ConfigError(
+                f"{where} must be a seed in 0 .. {MAX_SEED:,} (what numpy, torch and "
+                f"stable-baselines3 all take, with room for run offsets), got {_short(value)}"
+            )
         return value
     if tp is bool:
         if not isinstance(value, bool):

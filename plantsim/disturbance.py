@@ -269,6 +269,8 @@ class _Bank:
         if batch.spec.n_w != n_w:
             raise SpecError(f"W has {n_w} coordinates, the model {batch.spec.n_w} disturbances")
         self.batch = batch
+        # the search predicts from the loop's state, wherever it is (outside X included)
+        batch.allow_outside = True  # type: ignore[attr-defined]
         self._x = np.empty((batch.n, batch.spec.n_x))
         self._u = np.empty((batch.n, batch.spec.n_u))
 

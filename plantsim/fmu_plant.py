@@ -28,6 +28,12 @@ and for the batch :class:`_PyFMIFast`, a transcription of ``_fmi_fast.c`` with i
 so the states are bit for bit those of the C path, only each step costs more. The first plant
 built that way says so once on stderr.
 
+Bounds. A reset outside ``X``, an input outside ``U`` or a disturbance outside ``W`` raises
+:class:`~plantsim.plant.OutsideBoxError` (the value, the bound, the index) before any FMI call,
+unless the plant was made with ``allow_outside=True`` (the attribute can be set later) or the call
+passes it; a value on a bound up to rounding (:data:`~plantsim.plant.BOUND_TOL`) is inside.
+Non-numeric, non-finite or misshaped values are a :class:`~plantsim.spec.SpecError` always.
+
 Errors. A non-OK status from the FMU raises :class:`FMUError` with the FMU's own log message (e.g.
 ``fmi2SetReal: Tc = nan is not finite``). After such an error the instance must be ``reset`` before
 the next step, because FMI leaves an instance's state undefined after an error.
@@ -68,6 +74,7 @@ from numpy.typing import ArrayLike, NDArray
 from plantsim import native
 from plantsim.cstr import CSTR_FMU_PARAMETERS, CSTR_SPEC, CSTRParameters
 from plantsim.errors import PlantsimError
+from plantsim.plant import _slack, check_inside, check_vector
 from plantsim.spec import PlantSpec, SpecError
 
 __all__ = [
@@ -514,8 +521,17 @@ class _Common:
         parameters: Mapping[str, float] | None,
         disturbance_nominal: ArrayLike | None,
         binding: Any = None,
+        allow_outside: bool = False,
     ) -> None:
+        if not isinstance(allow_outside, (bool, np.bool_)):
+            raise SpecError(f"allow_outside must be True or False, got {allow_outside!r}")
         self.spec = spec
+        # one-element list: the fast step closure shares it (see the allow_outside property)
+        self._allow = [bool(allow_outside)]
+        # bounds with the rounding slack, as lists for the fast step's element comparisons
+        self._bounds = {"X": _slack(spec.X), "U": _slack(spec.U), "W": _slack(spec.W)}
+        self._u_lo, self._u_hi = (b.tolist() for b in self._bounds["U"])
+        self._w_lo, self._w_hi = (b.tolist() for b in self._bounds["W"])
         lib = _FMULibrary(path)
         self._lib = lib
         if _fmi_fast is None:  # the first plant on the pure path says so, once per process
@@ -581,6 +597,57 @@ class _Common:
     def path(self) -> Path:
         """The ``.fmu`` file this plant was built from."""
         return self._lib.path
+
+    @property
+    def allow_outside(self) -> bool:
+        """Whether resets outside ``X`` and steps outside ``U`` / ``W`` are accepted by default
+        (a call's own ``allow_outside`` wins); False unless the plant was made with it."""
+        return self._allow[0]
+
+    @allow_outside.setter
+    def allow_outside(self, value: bool) -> None:
+        if not isinstance(value, (bool, np.bool_)):
+            raise SpecError(f"allow_outside must be True or False, got {value!r}")
+        self._allow[0] = bool(value)
+
+    def _allowed(self, allow_outside: bool | None) -> bool:
+        if allow_outside is None:
+            return self._allow[0]
+        if not isinstance(allow_outside, (bool, np.bool_)):
+            raise SpecError(f"allow_outside must be True, False or None, got {allow_outside!r}")
+        return bool(allow_outside)
+
+    def _onto_u(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``u`` (accepted: in ``U`` up to rounding) moved onto ``U``'s bounds where it lies a
+        rounding error past them (the FMU's declared range is exact)."""
+        U = self.spec.U
+        if (u < U.lo).any() or (u > U.hi).any():
+            return np.minimum(np.maximum(u, U.lo), U.hi)
+        return u
+
+    def _check_values(
+        self,
+        x: NDArray[np.float64] | None,
+        u: NDArray[np.float64] | None,
+        w: NDArray[np.float64] | None,
+        allow_outside: bool | None,
+    ) -> bool:
+        """Raise OutsideBoxError for ``x`` outside ``X``, ``u`` outside ``U``, ``w`` outside ``W``
+        unless outside values are allowed; returns whether they are."""
+        if self._allowed(allow_outside):
+            return True
+        spec, bounds = self.spec, self._bounds
+        for a, name, box, names, what in (
+            (x, "X", spec.X, spec.state_names, "state"),
+            (u, "U", spec.U, spec.input_names, "input"),
+            (w, "W", spec.W, spec.disturbance_names, "disturbance"),
+        ):
+            if a is None:
+                continue
+            lo, hi = bounds[name]
+            if not ((a >= lo).all() and (a <= hi).all()):
+                check_inside(a, box, name, names, what)  # raises, naming the value
+        return False
 
     def _make_stepper(self, insts: list[_Instance], in_buf: Any, out_buf: Any, steps: Any) -> Any:
         """Bind the stepper (plantsim._fmi_fast, or its Python transcription) to these
@@ -657,7 +724,7 @@ class _Common:
         return [float(v.start) for v in self._x0_vars]
 
     def _check_x0(self, x0: ArrayLike) -> NDArray[np.float64]:
-        return self.spec.check_state(x0)
+        return check_vector(x0, (self.spec.n_x,), self.spec.state_names, "state")
 
 
 class FMUPlant(_Common):
@@ -676,6 +743,9 @@ class FMUPlant(_Common):
             modes, parameters (``parameters`` wins over the binding's). Checked against the FMU
             with :class:`~plantsim.binding.FMUBindingWarning` for quirks; what was applied is in
             :attr:`binding_applied` (None without a binding).
+        allow_outside: accept resets outside ``X`` and steps outside ``U`` / ``W`` (for studies
+            of what happens outside, and model instances that predict from any state); by
+            default they raise :class:`~plantsim.plant.OutsideBoxError`.
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
@@ -700,8 +770,9 @@ class FMUPlant(_Common):
         x0: ArrayLike | None = None,
         *,
         binding: Any = None,
+        allow_outside: bool = False,
     ) -> None:
-        self._setup(path, spec, parameters, disturbance_nominal, binding)
+        self._setup(path, spec, parameters, disturbance_nominal, binding, allow_outside)
         nx, nu, nw = spec.n_x, spec.n_u, spec.n_w
         self._inst = _Instance(self._lib, f"{spec.name}#0")
         # the fast path's pre-bound calls (see step)
@@ -737,14 +808,20 @@ class FMUPlant(_Common):
         """Time since the last reset (min), ``k * dt``."""
         return self._clock[0] * self._dt
 
-    def reset(self, x0: ArrayLike) -> NDArray[np.float64]:
+    def reset(self, x0: ArrayLike, *, allow_outside: bool | None = None) -> NDArray[np.float64]:
         """Set the state to ``x0`` at ``t = 0`` (fmi2Reset, set, initialize) and return it.
 
+        Args:
+            x0: the state, shape ``(n_x,)``.
+            allow_outside: accept ``x0`` outside ``X`` (None: the plant's :attr:`allow_outside`).
+
         Raises:
-            SpecError: ``x0`` has the wrong shape or is not finite.
+            OutsideBoxError: ``x0`` is outside ``X`` (nothing was changed).
+            SpecError: ``x0`` is not numeric, has the wrong shape or is not finite.
             FMUError: the FMU rejects ``x0`` (e.g. outside the variable's declared range).
         """
         x = self._check_x0(x0)
+        self._check_values(x, None, None, allow_outside)
         self._x[:] = x
         self._broken[0] = True
         self._initialize(self._inst, self._x_buf)
@@ -755,11 +832,22 @@ class FMUPlant(_Common):
         self._broken[0] = False
         return self._x.copy()
 
-    def step(self, u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:
+    def step(
+        self, u: ArrayLike, w: ArrayLike | None = None, *, allow_outside: bool | None = None
+    ) -> NDArray[np.float64]:
         """Apply ``u`` (and additive disturbance ``w``, zero if None) for ``dt``; return the state.
 
-        The FMU itself validates the values (NaN, inf, declared range) and rejects bad ones with an
-        :class:`FMUError` naming the variable; after that the plant must be reset.
+        Args:
+            u: the input, shape ``(n_u,)``, in ``U``.
+            w: the disturbance, shape ``(n_w,)``, in ``W``; None for zero.
+            allow_outside: accept ``u`` outside ``U`` and ``w`` outside ``W`` (None: the plant's
+                :attr:`allow_outside`).
+
+        Raises:
+            OutsideBoxError: ``u`` or ``w`` is outside its box (nothing was changed).
+            SpecError: ``u`` or ``w`` is not numeric, has the wrong shape or is not finite.
+            FMUError: the FMU rejects a value (e.g. outside the variable's declared range) or
+                fails to step; after a failed step the plant must be reset.
         """
         # This is the hot path of RL training: everything is prepared in __init__ so that a step
         # is three FMI calls, a few element stores into ctypes buffers and one small copy. With
@@ -769,23 +857,31 @@ class FMUPlant(_Common):
             raise FMUError("the plant is in an undefined state after an FMU error; call reset()")
         buf = self._in_buf
         nu = self._nu
+        spec = self.spec
         try:
-            if len(u) != nu:
-                raise TypeError
-            for j in range(nu):
-                buf[j] = u[j]  # element stores: several times cheaper than a numpy slice
-            if w is not None:
-                if len(w) != self._nw:
-                    raise TypeError
-                nominal = self._nominal_list
-                for j in range(self._nw):
-                    buf[nu + j] = nominal[j] + w[j]
-        except TypeError:
-            self._in[nu:] = self.disturbance_nominal
+            if np.ndim(u) != 1 or (w is not None and np.ndim(w) != 1):  # no scalar, no nesting
+                raise SpecError("u and w must be vectors")
+            ua = check_vector(u, (nu,), spec.input_names, "input")
+            wa = (
+                None
+                if w is None
+                else check_vector(w, (self._nw,), spec.disturbance_names, "disturbance")
+            )
+        except SpecError as e:
             raise SpecError(
                 f"step needs u of shape ({nu},) and w of shape ({self._nw},) or None, got "
-                f"u = {u!r}, w = {w!r}"
+                f"u = {u!r}, w = {w!r}: {e}"
             ) from None
+        if not self._check_values(None, ua, wa, allow_outside):
+            ua = self._onto_u(ua)
+        ul = ua.tolist()
+        for j in range(nu):
+            buf[j] = ul[j]  # element stores: several times cheaper than a numpy slice
+        if wa is not None:
+            nominal = self._nominal_list
+            wl = wa.tolist()
+            for j in range(self._nw):
+                buf[nu + j] = nominal[j] + wl[j]
         comp = self._comp
         status = self._set_real(comp, self._vr_in, self._n_in, buf)
         if status > 1:
@@ -823,26 +919,51 @@ class FMUPlant(_Common):
         c_step, fail = _fmi_fast.step, self._inst.fail
         calls = {2: "fmi2DoStep", 3: "fmi2GetReal"}
 
-        nw, nominal = self._nw, self._nominal_list
+        nw, nominal, allow = self._nw, self._nominal_list, self._allow
+        # bounds per call: U and W with their rounding slack, or only "finite" when allowed
+        big = [float(np.finfo(np.float64).max)]
+        inside = (self._u_lo, self._u_hi, self._w_lo, self._w_hi)
+        finite = ([-big[0]] * nu, big * nu, [-big[0]] * nw, big * nw)
 
-        def step(u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:
-            try:  # free unless raised: a scalar or nested u/w goes to the full step's SpecError
+        def step(
+            u: ArrayLike, w: ArrayLike | None = None, *, allow_outside: bool | None = None
+        ) -> NDArray[np.float64]:
+            if allow_outside is None:
+                ulo, uhi, wlo, whi = finite if allow[0] else inside
+            elif allow_outside is True:
+                ulo, uhi, wlo, whi = finite
+            elif allow_outside is False:
+                ulo, uhi, wlo, whi = inside
+            else:  # the full step names the bad flag
+                return slow(u, w, allow_outside=allow_outside)
+            # anything unusual (a bad value, shape or type, a pending reset) goes to the full
+            # step, which refuses or reports it before touching the FMU
+            try:
                 if broken[0] or len(u) != nu:  # type: ignore[arg-type]
-                    return slow(u, w)
+                    return slow(u, w, allow_outside=allow_outside)
+                for j in range(nu):
+                    v = u[j]  # type: ignore[index]
+                    if not ulo[j] <= v <= uhi[j]:  # False for NaN; TypeError for a str
+                        return slow(u, w, allow_outside=allow_outside)
+                if w is not None:
+                    if len(w) != nw:  # type: ignore[arg-type]
+                        return slow(u, w, allow_outside=allow_outside)
+                    for j in range(nw):
+                        v = w[j]  # type: ignore[index]
+                        if not wlo[j] <= v <= whi[j]:
+                            return slow(u, w, allow_outside=allow_outside)
                 for j in range(nu):
                     buf[j] = u[j]  # type: ignore[index]
-                if w is not None and len(w) != nw:  # type: ignore[arg-type]
-                    return slow(u, w)
-            except TypeError:
-                return slow(u, w)
+            except (TypeError, ValueError):
+                return slow(u, w, allow_outside=allow_outside)
             if w is not None:
                 try:
                     for j in range(nw):
                         buf[nu + j] = nominal[j] + w[j]  # type: ignore[index]
-                except TypeError:
+                except (TypeError, ValueError):
                     for j in range(nw):
                         buf[nu + j] = nominal[j]
-                    return slow(u, w)
+                    return slow(u, w, allow_outside=allow_outside)
                 code = c_step(cap, 0)
                 for j in range(nw):  # w acts for this step only
                     buf[nu + j] = nominal[j]
@@ -850,7 +971,7 @@ class FMUPlant(_Common):
                 code = c_step(cap, 0)
             if code:
                 if code < 20:  # fmi2SetReal refused a value: the full path reports which
-                    return slow(u, w)
+                    return slow(u, w, allow_outside=allow_outside)
                 broken[0] = True
                 raise fail(calls[code // 10], code % 10)
             clock[0] += 1
@@ -893,6 +1014,8 @@ class FMUPlantBatch(_Common):
         n: number of instances (at least 1).
         spec, parameters, disturbance_nominal, binding: as for :class:`FMUPlant`.
         x0: initial states ``(n, n_x)`` or one ``(n_x,)`` for all (default: start values).
+        allow_outside: as for :class:`FMUPlant` (resets outside ``X``, steps outside ``U`` /
+            ``W``).
     """
 
     def __init__(
@@ -905,10 +1028,11 @@ class FMUPlantBatch(_Common):
         x0: ArrayLike | None = None,
         *,
         binding: Any = None,
+        allow_outside: bool = False,
     ) -> None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"n must be a positive number of instances, got {n!r}")
-        self._setup(path, spec, parameters, disturbance_nominal, binding)
+        self._setup(path, spec, parameters, disturbance_nominal, binding, allow_outside)
         self.n = int(n)
         nx, nu, nw = spec.n_x, spec.n_u, spec.n_w
         self._nu = nu
@@ -918,6 +1042,7 @@ class FMUPlantBatch(_Common):
         self._X = np.frombuffer(self._x_buf, dtype=np.float64).reshape(self.n, nx)
         self._in_buf = (fmi2Real * (self.n * (nu + nw)))()
         self._IN = np.frombuffer(self._in_buf, dtype=np.float64).reshape(self.n, nu + nw)
+        self._IN_u = self._IN[:, :nu]
         self._k_buf = (ctypes.c_longlong * self.n)()  # step counters, read by the C stepper
         self._k = np.frombuffer(self._k_buf, dtype=np.int64)
         self._stepper = self._make_stepper(self._insts, self._in_buf, self._x_buf, self._k_buf)
@@ -981,21 +1106,31 @@ class FMUPlantBatch(_Common):
             n_par,
         )
 
-    def reset(self, x0: ArrayLike, index: ArrayLike | None = None) -> NDArray[np.float64]:
+    def reset(
+        self, x0: ArrayLike, index: ArrayLike | None = None, *, allow_outside: bool | None = None
+    ) -> NDArray[np.float64]:
         """Reset all instances to ``x0`` ``(n, n_x)``, or those in ``index`` to ``(k, n_x)``.
 
         Each instance gets ``fmi2Reset`` → parameters → state → setup → initialize, made from C
         for all of them in one call (through ctypes where the extension is not built), in the
         order of ``index`` (a repeated index ends with its last row). The same as resetting them
         one by one, errors included: the instances before a rejected state are reset, the
-        rejected one is left needing a reset, the rest are not touched.
+        rejected one is left needing a reset, the rest are not touched. A finite row outside
+        ``X`` is refused before any instance is reset, unless ``allow_outside`` (None: the
+        plant's :attr:`allow_outside`).
 
         Raises:
-            SpecError: ``x0`` has the wrong shape, or a row is not finite.
+            OutsideBoxError: a row is outside ``X`` (the message names the instance).
+            SpecError: ``x0`` is not numeric or has the wrong shape, or a row is not finite.
             IndexError: an index is out of range.
             FMUError: the FMU rejects a state (e.g. outside the variable's declared range).
         """
-        x0a = np.ascontiguousarray(x0, dtype=np.float64)
+        try:
+            x0a = np.ascontiguousarray(x0, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise SpecError(
+                f"x0 must be numbers for {self.spec.state_names}, got {x0!r}: {e}"
+            ) from None
         idx = np.arange(self.n) if index is None else np.asarray(index, dtype=np.int64).reshape(-1)
         idx = np.ascontiguousarray(idx, dtype=np.int64)
         if x0a.shape != (len(idx), self.spec.n_x):
@@ -1006,6 +1141,13 @@ class FMUPlantBatch(_Common):
         if idx.size and (idx.min() < 0 or idx.max() >= self.n):
             raise IndexError(f"instance index out of range 0..{self.n - 1}: {idx.tolist()}")
         finite = np.isfinite(x0a).all(axis=1)
+        if not self._allowed(allow_outside):
+            lo, hi = self._bounds["X"]
+            if not ((x0a >= lo) & (x0a <= hi)).all():  # NaN compares False: look closer
+                out = ((x0a < lo) | (x0a > hi)).any(axis=1) & finite
+                if out.any():
+                    X, names = self.spec.X, self.spec.state_names
+                    check_inside(x0a[out], X, "X", names, "state", idx[out])
         k = len(idx) if finite.all() else int(np.argmin(finite))  # rows before the first bad one
         if k:
             pos, code = _FMI.reset_some(self._reset_stepper, idx.ctypes.data, k, x0a.ctypes.data)
@@ -1044,17 +1186,49 @@ class FMUPlantBatch(_Common):
         if errors:
             raise errors[0]
 
-    def step(self, u: ArrayLike, w: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Step all instances: ``u`` ``(n, n_u)``, ``w`` ``(n, n_w)`` or None -> ``(n, n_x)``."""
+    def step(
+        self, u: ArrayLike, w: ArrayLike | None = None, *, allow_outside: bool | None = None
+    ) -> NDArray[np.float64]:
+        """Step all instances: ``u`` ``(n, n_u)``, ``w`` ``(n, n_w)`` or None -> ``(n, n_x)``.
+
+        Raises:
+            OutsideBoxError: a row of ``u`` is outside ``U`` or of ``w`` outside ``W``, unless
+                ``allow_outside`` (None: the plant's :attr:`allow_outside`); nothing is stepped.
+            SpecError: ``u`` or ``w`` is not numeric, misshaped or not finite (nothing stepped).
+            FMUError: an instance failed (the others stepped); it needs a reset.
+        """
         if self._broken.any():
             bad = np.flatnonzero(self._broken).tolist()
             raise FMUError(f"instances {bad} are undefined after an FMU error; reset them first")
-        nu = self._nu
-        self._IN[:, :nu] = u
-        if w is None:
+        nu, spec, bounds = self._nu, self.spec, self._bounds
+        # the common case in a few array operations; anything else is refused by the full checks
+        try:
+            ua = np.asarray(u, dtype=np.float64)
+            wa = None if w is None else np.asarray(w, dtype=np.float64)
+        except (TypeError, ValueError):
+            ua, wa = self._full_checks(u, w, allow_outside)
+        if ua.shape != (self.n, nu) or (wa is not None and wa.shape != (self.n, spec.n_w)):
+            ua, wa = self._full_checks(u, w, allow_outside)
+        allowed = self._allowed(allow_outside)
+        if allowed:
+            if not np.isfinite(ua).all() or (wa is not None and not np.isfinite(wa).all()):
+                self._full_checks(u, w, allow_outside)
+            self._IN_u[...] = ua
+        else:
+            lo, hi = bounds["U"]
+            ok = ((ua >= lo) & (ua <= hi)).all()  # NaN compares False
+            if ok and wa is not None:
+                lo, hi = bounds["W"]
+                ok = ((wa >= lo) & (wa <= hi)).all()
+            if not ok:
+                self._full_checks(u, w, allow_outside)
+            # on a bound of U up to rounding: onto it (the FMU's declared range is exact)
+            np.maximum(ua, spec.U.lo, out=self._IN_u)
+            np.minimum(self._IN_u, spec.U.hi, out=self._IN_u)
+        if wa is None:
             self._IN[:, nu:] = self.disturbance_nominal
         else:
-            self._IN[:, nu:] = self.disturbance_nominal + np.asarray(w, dtype=np.float64)
+            np.add(self.disturbance_nominal, wa, out=self._IN[:, nu:])
         failures: list[str] = []
         if _FMI.step_all(self._stepper):  # every instance steps on its own
             names = {1: "fmi2SetReal", 2: "fmi2DoStep", 3: "fmi2GetReal"}
@@ -1067,6 +1241,21 @@ class FMUPlantBatch(_Common):
         if failures:
             raise FMUError("; ".join(failures))
         return self._X.copy()
+
+    def _full_checks(
+        self, u: Any, w: Any, allow_outside: bool | None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """``u`` and ``w`` checked one by one: a SpecError or OutsideBoxError naming the bad
+        value and its instance, or the arrays."""
+        spec = self.spec
+        ua = check_vector(u, (self.n, self._nu), spec.input_names, "input")
+        wa = (
+            None
+            if w is None
+            else check_vector(w, (self.n, spec.n_w), spec.disturbance_names, "disturbance")
+        )
+        self._check_values(None, ua, wa, allow_outside)
+        return ua, wa
 
     def close(self) -> None:
         """Free all instances now."""
@@ -1098,13 +1287,21 @@ def cstr_plant(
     params: CSTRParameters | None = None,
     path: str | os.PathLike[str] | None = None,
     x0: ArrayLike | None = None,
+    *,
+    allow_outside: bool = False,
 ) -> FMUPlant:
     """The paper's CSTR as an :class:`FMUPlant` (spec :data:`~plantsim.cstr.CSTR_SPEC`)."""
-    return FMUPlant(path or cstr_fmu_path(), x0=x0, **_cstr_setup(params))
+    setup = _cstr_setup(params)
+    return FMUPlant(path or cstr_fmu_path(), x0=x0, allow_outside=allow_outside, **setup)
 
 
 def cstr_batch(
-    n: int, params: CSTRParameters | None = None, path: str | os.PathLike[str] | None = None
+    n: int,
+    params: CSTRParameters | None = None,
+    path: str | os.PathLike[str] | None = None,
+    *,
+    allow_outside: bool = False,
 ) -> FMUPlantBatch:
     """``n`` CSTR instances as an :class:`FMUPlantBatch`."""
-    return FMUPlantBatch(path or cstr_fmu_path(), n, **_cstr_setup(params))
+    setup = _cstr_setup(params)
+    return FMUPlantBatch(path or cstr_fmu_path(), n, allow_outside=allow_outside, **setup)

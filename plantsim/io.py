@@ -8,6 +8,7 @@ into :class:`CorruptFileError`, so callers redo that piece of work instead of re
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -19,6 +20,10 @@ from typing import Any
 from plantsim.errors import PlantsimError
 
 __all__ = [
+    "CONTENT_FIELD",
+    "check_sealed",
+    "content_sha256",
+    "seal",
     "PROJECT_ROOT",
     "CorruptFileError",
     "MissingFileError",
@@ -144,8 +149,44 @@ def save_figure_atomic(fig: Any, path: str | os.PathLike[str], **savefig_kwargs:
 def read_json(path: str | os.PathLike[str]) -> Any:
     """Read a JSON file; a missing file raises FileNotFoundError, a corrupt one CorruptFileError."""
     p = Path(path)
-    text = p.read_text(encoding="utf-8")
     try:
-        return json.loads(text)
+        return json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:  # a binary file (e.g. a planted pickle) is not JSON either
+        raise CorruptFileError(f"{p} is not a UTF-8 text file ({e}); delete it or rerun") from e
     except json.JSONDecodeError as e:
         raise CorruptFileError(f"{p} is not valid JSON ({e}); delete it or rerun to redo it") from e
+
+
+CONTENT_FIELD = "content_sha256"
+"""The field of a sealed record holding the SHA-256 of the rest of it (:func:`content_sha256`)."""
+
+
+def content_sha256(record: dict[str, Any]) -> str:
+    """SHA-256 of the canonical JSON (sorted keys, no spaces, no NaN) of ``record`` without its
+    ``content_sha256`` field: what a result file stores to show it was not edited since.
+
+    The same number after a JSON round trip (floats are written exactly). A check against
+    accidents and hand edits, not a signature: whoever edits a file on purpose can recompute it.
+    """
+    rest = {k: v for k, v in record.items() if k != CONTENT_FIELD}
+    text = json.dumps(rest, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def seal(record: dict[str, Any]) -> dict[str, Any]:
+    """``record`` with its :func:`content_sha256` as its last field (what is written)."""
+    rest = {k: v for k, v in record.items() if k != CONTENT_FIELD}
+    return {**rest, CONTENT_FIELD: content_sha256(rest)}
+
+
+def check_sealed(path: str | os.PathLike[str], data: Any) -> dict[str, Any]:
+    """``data`` (read from ``path``) if it is a record whose ``content_sha256`` matches it.
+
+    Raises:
+        CorruptFileError: it is not a record, has no content hash or another one (edited).
+    """
+    if not isinstance(data, dict) or not isinstance(data.get(CONTENT_FIELD), str):
+        raise CorruptFileError(f"{path} has no {CONTENT_FIELD} (not written by this version)")
+    if data[CONTENT_FIELD] != content_sha256(data):
+        raise CorruptFileError(f"{path} was edited: its content does not match its {CONTENT_FIELD}")
+    return data

@@ -21,6 +21,10 @@ SB3, CasADi imports) is imported only when its command is parsed. So ``plantsim 
 ``tests/studies/test_cli.py`` checks every row's help line against what its ``add_cli``
 registers.
 
+A study command holds its results folder's lock while it runs (:mod:`studies.lock`): a second
+run on the same folder ends at once with one line naming the process that holds it (exit status
+2), or waits for it with ``--wait``.
+
 Errors the toolkit raises on purpose (:class:`~plantsim.errors.PlantsimError`: bad settings,
 missing or corrupt files, a failed FMU, ...) and missing files end the command with one line
 ``plantsim <command>: error: <message>`` on stderr and exit status 2. Another ``ValueError`` or
@@ -134,6 +138,31 @@ class _LazySubParsers(argparse._SubParsersAction):  # type: ignore[type-arg]
         super().__call__(parser, namespace, values, option_string)
 
 
+class _StudyParsers(_LazySubParsers):
+    """The sub-parsers of ``plantsim study``: every study command also gets ``--wait`` and a
+    ``config_of`` default (its module's ``config_from_args``, unless its parser set one), which
+    :func:`main` uses to hold the study folder's lock while the command runs
+    (:mod:`studies.lock`)."""
+
+    def load(self, name: str) -> None:
+        module = self._lazy.get(name)
+        super().load(name)
+        if module is None:  # not lazy, or loaded already
+            return
+        parser = self._name_parser_map[name]
+        parser.add_argument(
+            "--wait",
+            action="store_true",
+            help="if another run is using this study's results folder, wait for it to finish "
+            "(default: stop with an error naming it)",
+        )
+        if parser.get_default("config_of") is None:
+            config_of = getattr(importlib.import_module(module), "config_from_args", None)
+            if config_of is None:
+                raise RuntimeError(f"{module} has no config_from_args(args) for its lock")
+            parser.set_defaults(config_of=config_of)
+
+
 def _demo(args: argparse.Namespace) -> int:
     from plantsim.config import replace_checked
     from studies.common import config_from_file, plant_from_args
@@ -198,9 +227,9 @@ def build_parser(*, lazy: bool = True) -> argparse.ArgumentParser:
     for name, module, help in COMMANDS[:1]:  # sets, then study, then the rest
         sub.add_lazy(name, module, help)
     study = sub.add_parser("study", help="the paper's studies (tables, figures, results.json)")
-    study.register("action", "lazy_parsers", _LazySubParsers)
+    study.register("action", "study_parsers", _StudyParsers)
     studies = study.add_subparsers(
-        dest="study", metavar="STUDY", required=True, action="lazy_parsers"
+        dest="study", metavar="STUDY", required=True, action="study_parsers"
     )
     for name, module, help in STUDIES:
         studies.add_lazy(name, module, help)
@@ -227,11 +256,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns the exit status: 0 on success, 2 for a toolkit error (one line on stderr), 130 when
     interrupted.
     """
+    from studies.lock import command_lock
+
     parser = build_parser()
     args = parser.parse_args(argv)
     where = f"plantsim {_command(args)}"
     try:
-        return int(args.func(args))
+        with command_lock(args, argv):  # a study holds its results folder while it runs
+            return int(args.func(args))
     except PlantsimError as e:
         print(f"{where}: error: {e}", file=sys.stderr)
         return 2

@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -59,6 +59,7 @@ __all__ = [
     "check_trainer",
     "config_from_args",
     "config_from_file",
+    "sample_std",
     "cstr_provenance",
     "file_digest",
     "load_certified_set",
@@ -129,9 +130,16 @@ def plant_from_args(args: argparse.Namespace, base: PlantConfig | None = None) -
     return replace(cfg, **changes) if changes else cfg
 
 
-def config_from_file(cls: type, path: str) -> Any:
+def config_from_file(
+    cls: type, path: str, study_folder: str | None = None, preset: str = "quick"
+) -> Any:
     """The config ``cls`` stored in ``path``, strictly: a ``config.json`` a command wrote, or a
     ``results.json`` (its ``config`` entry).
+
+    With ``study_folder``, a file that leaves settings out (``{}``, or a few fields written by
+    hand) gets them from a preset, as the command line would: the preset the file names, else
+    ``preset`` (the command's ``--preset``, quick by default) — never the dataclass defaults,
+    which are the ``default`` preset's sizes. Nested settings merge key by key.
 
     A relative path is taken from the current folder; a missing file's error names the absolute
     path tried.
@@ -147,7 +155,31 @@ def config_from_file(cls: type, path: str) -> Any:
         raise ConfigError(f"config file {p} is not valid JSON: {e}") from e
     if isinstance(data, dict) and "study" in data and isinstance(data.get("config"), dict):
         data = data["config"]  # a results.json
+    if study_folder is not None and isinstance(data, dict):
+        named = data.get("preset")
+        base = named if isinstance(named, str) and named in PRESETS else preset
+        text = _preset_text(study_folder, base)
+        data = _merged(json.loads(text), data)
     return from_dict(cls, data, where=f"{p.name}")
+
+
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``, nested mappings key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _preset_text(study_folder: str, preset: str) -> str:
+    from importlib import resources
+
+    check_preset(preset)
+    return (
+        resources.files("studies")
+        .joinpath("presets", study_folder, f"{preset}.json")
+        .read_text(encoding="utf-8")
+    )
 
 
 PRESETS = ("quick", "default", "paper")
@@ -174,11 +206,8 @@ def check_preset(preset: str, *, custom: bool = False) -> None:
 def load_preset(cls: type, study_folder: str, preset: str) -> Any:
     """The config ``cls`` from ``studies/presets/<study_folder>/<preset>.json``."""
     import json
-    from importlib import resources
 
-    check_preset(preset)
-    text = resources.files("studies").joinpath("presets", study_folder, f"{preset}.json")
-    return from_dict(cls, json.loads(text.read_text(encoding="utf-8")))
+    return from_dict(cls, json.loads(_preset_text(study_folder, preset)))
 
 
 def add_config_arg(parser: argparse.ArgumentParser) -> None:
@@ -194,7 +223,7 @@ def base_config(cls: type, study_folder: str, args: argparse.Namespace) -> Any:
     """The config a command starts from: ``--config FILE`` if given, else its ``--preset``."""
     path = getattr(args, "config", None)
     if path:
-        return config_from_file(cls, path)
+        return config_from_file(cls, path, study_folder, getattr(args, "preset", None) or "quick")
     return load_preset(cls, study_folder, args.preset)
 
 
@@ -345,8 +374,31 @@ def register_study(
         run(config_from_args(cls, preset_folder, args))
         return 0
 
-    p.set_defaults(func=handler)
+    # the config the command runs: plantsim holds its folder's lock meanwhile (studies.lock)
+    p.set_defaults(func=handler, config_of=_ConfigOf(cls, preset_folder))
     return p
+
+
+@dataclass(frozen=True)
+class _ConfigOf:
+    """``config_from_args(cls, preset_folder, args)``: the config an offline study's command runs
+    (equal for equal fields, so two parsers of the same command parse to equal namespaces)."""
+
+    cls: type
+    preset_folder: str
+
+    def __call__(self, args: argparse.Namespace) -> Any:
+        return config_from_args(self.cls, self.preset_folder, args)
+
+
+def sample_std(values: Any, axis: int | None = None) -> Any:
+    """The sample standard deviation (``ddof = 1``, the estimate of the spread of the runs'
+    population, which the report's ± and its intervals need) of ``values``; 0 for one value."""
+    import numpy as np
+
+    a = np.asarray(values, dtype=np.float64)
+    n = a.size if axis is None else a.shape[axis]
+    return np.zeros_like(a.mean(axis=axis)) if n < 2 else a.std(axis=axis, ddof=1)
 
 
 # -- set files ------------------------------------------------------------------------------------

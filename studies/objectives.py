@@ -68,6 +68,7 @@ from studies.common import (
     check_trainer,
     file_digest,
     plant_changes,
+    sample_std,
 )
 from studies.offline_training import plant_args, task_plant
 from studies.online_robust import (
@@ -573,10 +574,10 @@ def _write(
             "episodes": len(rows),
             "episodes_left_R_r": int(sum(int(r["left_R"]) for r in rows)),
             "L_e_mean": float(le[k].mean()),
-            "L_e_std": float(le[k].std()),
+            "L_e_std": float(sample_std(le[k])),
             "steps_outside_zone_mean": (None if None in zone_steps else float(np.mean(zone_steps))),
             "settled_mean": settled.mean(axis=0).tolist(),
-            "settled_std": settled.std(axis=0).tolist(),
+            "settled_std": sample_std(settled, axis=0).tolist(),
             "paper_L_e_mean": PAPER_TABLE_4.get(k) if paper else None,
             "wall_seconds": c["wall_seconds"],
         }

@@ -54,6 +54,7 @@ from studies.common import (
     load_safe_set,
     prepare_test_states,
     register_study,
+    sample_std,
 )
 from studies.evaluation import EvalConfig, failure_rate, load_test_states
 from studies.paper import PAPER
@@ -64,6 +65,7 @@ from studies.sweep import (
     make_backend,
     run_sweep,
     save_task_state,
+    seal,
     sweep_task,
 )
 
@@ -282,10 +284,11 @@ def train_and_evaluate_group(
     test_plant = plant.batch(min(ev.batch, len(x0)))
     checkpoints: list[list[dict[str, Any]]] = [[] for _ in seeds]
     t_eval, t_train = [0.0] * n, 0.0
-    saved = load_task_state()  # an interrupted run of this task: continue from its checkpoint
+    # an interrupted run of this task: continue from its checkpoint, exactly where it stopped
+    # (tested, bit for bit); a state that fails a check is refused (named) and the task starts over
+    saved = load_task_state(lambda state: _resume_group(state, trainer, n))
     if saved is not None:
-        trainer.restore(saved["trainer"])  # exactly where it stopped (tested, bit for bit)
-        checkpoints, t_eval, t_train = saved["checkpoints"], saved["t_eval"], saved["t_train"]
+        checkpoints, t_eval, t_train = saved
         progress(trainer.episodes_done * n)
     for k in args["checkpoints"]:
         if k <= trainer.episodes_done:  # tested before the interruption
@@ -322,6 +325,55 @@ def train_and_evaluate_group(
             for j, s in enumerate(seeds)
         ]
     }
+
+
+def _resume_group(
+    state: Any, trainer: Any, n: int
+) -> tuple[list[list[dict[str, Any]]], list[float], float]:
+    """Check a saved state of :func:`train_and_evaluate_group` and restore ``trainer`` from it.
+
+    Everything is checked before the trainer changes (:meth:`BatchedPPO.restore` checks its own
+    part first, too), so a refused state leaves a fresh trainer.
+
+    Returns:
+        The checkpoints so far (per seed), each seed's test time and the training time.
+
+    Raises:
+        ConfigError: the state is not of the form :func:`train_and_evaluate_group` saves (the
+            message names the entry).
+    """
+    if not isinstance(state, dict) or set(state) != {"checkpoints", "t_eval", "t_train", "trainer"}:
+        keys = sorted(state) if isinstance(state, dict) else type(state).__name__
+        raise ConfigError(
+            f"a group task's state holds checkpoints, t_eval, t_train and trainer, got {keys}"
+        )
+    checkpoints, t_eval, t_train = state["checkpoints"], state["t_eval"], state["t_train"]
+    fields = {"episodes": int, "failure_rate": float, "n_failed": int, "policy_digest": str}
+
+    def is_checkpoint(c: Any) -> bool:
+        return (
+            isinstance(c, dict)
+            and set(c) == set(fields)
+            and all(isinstance(c[k], t) and not isinstance(c[k], bool) for k, t in fields.items())
+        )
+
+    if (
+        not isinstance(checkpoints, list)
+        or len(checkpoints) != n
+        or not all(isinstance(c, list) and all(map(is_checkpoint, c)) for c in checkpoints)
+    ):
+        raise ConfigError(
+            f"a group task's checkpoints must be {n} lists of "
+            "{episodes, failure_rate, n_failed, policy_digest}"
+        )
+    if (
+        not isinstance(t_eval, list)
+        or len(t_eval) != n
+        or not all(isinstance(t, float) for t in [*t_eval, t_train])
+    ):
+        raise ConfigError(f"a group task's t_eval must be {n} floats and t_train a float")
+    trainer.restore(state["trainer"])
+    return checkpoints, t_eval, t_train
 
 
 # -- the sweep over runs --------------------------------------------------------------------------
@@ -401,7 +453,8 @@ def run_trainings(
     ``runs/<run key>.json``. ``trainer="batched"``: consecutive runs of a group, up to
     ``seeds_per_task`` of them, form one task (:func:`train_and_evaluate_group`) named
     ``<group>runs-<first>-<last>``, whose file ``runs/<task key>.json`` is what a rerun resumes;
-    each run's result is also copied (atomically) to ``runs/per-run/<run key>.json``.
+    each run's result is also copied (atomically, with its task's digest and its own
+    ``content_sha256``, :func:`studies.sweep.seal`) to ``runs/per-run/<run key>.json``.
 
     Args:
         plans: the runs, in order.
@@ -453,15 +506,17 @@ def run_trainings(
             raise CorruptFileError(
                 f"task {task_key}'s run {j} has seed {result.get('seed')}, expected {p.seed}"
             )
-        copy = {
-            "key": p.key,
-            "seed": p.seed,
-            "trainer": trainer,
-            "task": task_key,
-            "task_digest": digests[task_key],
-            "agent_dir": p.args.get("agent_dir"),
-            "result": result,
-        }
+        copy = seal(  # records its own content hash, as the task files do
+            {
+                "key": p.key,
+                "seed": p.seed,
+                "trainer": trainer,
+                "task": task_key,
+                "task_digest": digests[task_key],
+                "agent_dir": p.args.get("agent_dir"),
+                "result": result,
+            }
+        )
         _write_if_changed(folder / "runs" / "per-run" / f"{p.key}.json", copy)
         out[p.key] = result
     return out
@@ -483,7 +538,7 @@ def _write_if_changed(path: Path, obj: dict[str, Any]) -> None:
     try:
         if read_json(path) == obj:
             return
-    except (FileNotFoundError, CorruptFileError):
+    except (FileNotFoundError, ValueError):  # CorruptFileError, or not even UTF-8 text
         pass
     write_json_atomic(path, obj)
 
@@ -567,7 +622,7 @@ def main(config: OfflineTrainingConfig | None = None) -> Path:
         "failure_rate_percent": {
             "per_run": rates,
             "mean": float(np.mean(rates)),
-            "std": float(np.std(rates)),
+            "std": float(sample_std(rates)),
             "best": float(np.min(rates)),
             "worst": float(np.max(rates)),
         },

@@ -109,6 +109,8 @@ __all__ = [
 STUDY = "online-robust"
 CHECKS = ("sound", "closed-form", "milp", "nominal")
 DISTURBANCES = ("uniform", "adversarial", "worst")
+LINEARIZERS = ("auto", "model", "fmu", "hybrid", "casadi")
+"""The closed form's and the MILP's linearizations (:func:`make_check`)."""
 DISTURBANCE_NOTES = {
     "uniform": "w_k uniform in W each step (paper Sec. 6.2), the same seeded draws in every arm",
     "adversarial": (
@@ -163,6 +165,9 @@ class OnlineRobustConfig:
     """Disturbances to run (:data:`DISTURBANCE_NOTES`)."""
     worst: WorstCaseConfig = field(default_factory=WorstCaseConfig)
     """The search of the ``worst`` disturbance (part of the ``worst`` arms' identity only)."""
+    linearizer: str = "auto"
+    """The linearization of the closed form, the MILP and the ``adversarial`` disturbance
+    (:data:`LINEARIZERS`, :func:`make_check`; part of those arms' identity only)."""
     agent: str = ""
     """A saved RCIS-trained agent; empty: run 1 of ``<out>/robust/offline-training/<preset>``."""
     without_agent: str = ""
@@ -208,6 +213,11 @@ class OnlineRobustConfig:
                     f"OnlineRobustConfig.{name} = {list(given)} is not valid; choose from: "
                     f"{', '.join(valid)}"
                 )
+        if self.linearizer not in LINEARIZERS:
+            raise ConfigError(
+                f"OnlineRobustConfig.linearizer = {self.linearizer!r} is not valid; choose one "
+                f"of: {', '.join(LINEARIZERS)}"
+            )
         check_episode_steps(study=self.episode_steps, env=self.env, evaluation=self.evaluation)
 
     @property
@@ -297,24 +307,15 @@ def sensitivity_model(plant: ResolvedPlant | None = None) -> Any:
     return plant.definition.sensitivity_model()  # type: ignore[union-attr]
 
 
-LINEARIZERS = ("fmu", "hybrid", "casadi")
-
-
-def make_check(
-    kind: str, region: Any, *, rebuild: bool = False, warm_start: bool | None = None,
-    linearizer: str = "fmu", plant: ResolvedPlant | None = None,
-) -> SafetyCheck:  # fmt: skip
-    """A safety check by name for ``plant`` (the paper's CSTR if None), each with its own model
-    instance (never the loop's plant).
-
-    ``linearizer`` (closed form and MILP): ``"fmu"`` (central differences of the FMU, the
-    study's arms; any plant), ``"hybrid"`` (FMU step + the C sensitivity: the CSTR's fast path
-    only) or ``"casadi"`` (the CasADi model's variational equation; any plant). The sound check
-    runs in C for the CSTR and in numpy on the plant definition's derived bounds otherwise.
+def resolve_linearizer(linearizer: str, plant: ResolvedPlant | None) -> str:
+    """``"auto"`` made concrete: the CSTR's C model (``"model"``) for the CSTR on its own FMU,
+    the FMU's step with the C sensitivity (``"hybrid"``) for the CSTR on a given FMU or binding
+    (the prediction is then that FMU's), else the FMU's central differences (``"fmu"``); other
+    names are returned as given (validated).
 
     Raises:
-        ConfigError: an unknown check or linearizer, or ``"hybrid"`` for a plant other than the
-            CSTR.
+        ConfigError: an unknown name, or ``"model"``/``"hybrid"`` for a plant other than the
+            CSTR or without the built C extension.
     """
     from controllers import robust
 
@@ -322,13 +323,56 @@ def make_check(
         raise ConfigError(
             f"unknown linearizer {linearizer!r}; choose one of: {', '.join(LINEARIZERS)}"
         )
-    if linearizer == "hybrid" and not is_cstr(plant):
-        raise ConfigError(
-            f"the hybrid linearizer is the paper CSTR's fast path (its C sensitivity); plant "
-            f"{plant.name!r} has none: use 'fmu' or 'casadi'"  # type: ignore[union-attr]
+    c_ok = is_cstr(plant) and robust._robust_fast is not None
+    if linearizer == "auto":
+        if not c_ok:
+            return "fmu"
+        own_fmu = plant is None or not (plant.config.fmu or plant.config.binding)
+        return "model" if own_fmu else "hybrid"  # a user's CSTR FMU: its own step as x_nom
+    if linearizer in ("model", "hybrid") and not c_ok:
+        why = (
+            "the C extension controllers._robust_fast is not built"
+            if is_cstr(plant)
+            else (
+                f"plant {plant.name!r} has none"  # type: ignore[union-attr]
+            )
         )
+        raise ConfigError(
+            f"the {linearizer} linearizer is the paper CSTR's fast path (its C model): {why}; "
+            "use 'fmu' or 'casadi'"
+        )
+    return linearizer
+
+
+def make_check(
+    kind: str, region: Any, *, rebuild: bool = False, warm_start: bool | None = None,
+    linearizer: str = "auto", plant: ResolvedPlant | None = None,
+) -> SafetyCheck:  # fmt: skip
+    """A safety check by name for ``plant`` (the paper's CSTR if None), each with its own model
+    instance (never the loop's plant).
+
+    ``linearizer`` (closed form and MILP; :func:`resolve_linearizer`): ``"auto"`` (the default:
+    ``"model"`` for the CSTR on its own FMU, ``"hybrid"`` for the CSTR on a given FMU or
+    binding, else ``"fmu"``), ``"model"`` (state and sensitivity from the
+    CSTR's C model, no FMU call: the fast path), ``"fmu"`` (central differences of the FMU; any
+    plant), ``"hybrid"`` (FMU step + the C sensitivity: the CSTR only) or ``"casadi"`` (the
+    CasADi model's variational equation; any plant). The sound check runs in C for the CSTR and
+    on the plant definition's derived bounds otherwise.
+
+    Raises:
+        ConfigError: an unknown check or linearizer, or a CSTR-only linearizer for another
+            plant.
+    """
+    from controllers import robust
+
+    linearizer = resolve_linearizer(linearizer, plant)
 
     def lin() -> Any:
+        if linearizer == "model":
+            from plantsim.cstr import CSTR_SPEC
+
+            spec = plant.spec if plant is not None else CSTR_SPEC
+            return robust.ModelLinearizer(spec, _cstr_params(plant))
         if linearizer == "hybrid":
             params = _cstr_params(plant)
             return robust.HybridLinearizer(_model_plant(plant), params)
@@ -366,11 +410,11 @@ def _arms(cfg: OnlineRobustConfig) -> list[tuple[str, str]]:
     return arms
 
 
-_NOT_IN_ARM_KEY = ("without_agent", "cis_file", "checks", "disturbances", "worst")
+_NOT_IN_ARM_KEY = ("without_agent", "cis_file", "checks", "disturbances", "worst", "linearizer")
 """Config fields left out of every arm's resume key: those that change no arm's episodes (the
 offline table's second agent, which arms run — so that adding or reordering checks or
-disturbances keeps the arms already run) and ``worst``, which only the ``worst`` arms' keys hold
-(:func:`_arm_key`)."""
+disturbances keeps the arms already run), ``worst``, which only the ``worst`` arms' keys hold,
+and ``linearizer``, which only the arms that use it hold (:func:`_arm_key`)."""
 
 
 def _arm_key_config(cfg: OnlineRobustConfig) -> dict[str, Any]:
@@ -382,11 +426,16 @@ def _arm_key_config(cfg: OnlineRobustConfig) -> dict[str, Any]:
     return d
 
 
-def _arm_key(cfg: OnlineRobustConfig, disturbance: str) -> dict[str, Any]:
-    """The config part of an arm's resume key: the worst-case search only where it acts."""
-    key = {"config": _arm_key_config(cfg)}
+def _arm_key(
+    cfg: OnlineRobustConfig, check: str, disturbance: str, linearizer: str
+) -> dict[str, Any]:
+    """The config part of an arm's resume key: the worst-case search and the linearization
+    only where they act (the concrete linearizer, so ``auto`` and its meaning agree)."""
+    key: dict[str, Any] = {"config": _arm_key_config(cfg)}
     if disturbance == "worst":
         key["worst"] = to_dict(cfg.worst)
+    if check in ("closed-form", "milp") or disturbance == "adversarial":
+        key["linearizer"] = linearizer
     return key
 
 
@@ -478,7 +527,8 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
     }
     x0_all = np.asarray(Rr.sample(np.random.default_rng(cfg.seed), cfg.episodes), np.float64)
     W = spec.W
-    adversary = AdversarialDisturbance(make_check("closed-form", Rr, plant=rp), W)
+    lin = resolve_linearizer(cfg.linearizer, rp)
+    adversary = AdversarialDisturbance(make_check("closed-form", Rr, linearizer=lin, plant=rp), W)
 
     def disturbance(kind: str) -> tuple[Any, Any]:
         """(``e -> (disturbance, rng)``, the disturbance): the same draws in every arm."""
@@ -500,7 +550,7 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
     search: dict[str, Any] | None = None  # what the worst-case search is, if an arm ran it
     for c, d in _arms(cfg):
         name = f"{c}-{d}"
-        check = checks.setdefault(c, make_check(c, Rr, plant=rp))
+        check = checks.setdefault(c, make_check(c, Rr, linearizer=lin, plant=rp))
         n = cfg.milp_episodes if c in SLOW_CHECKS else cfg.episodes
         t0 = time.perf_counter()
         episodes_of, dist = disturbance(d)
@@ -514,7 +564,7 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
 
         _, rows, stats = run_online(
             folder / "arms" / name,
-            {**_arm_key(cfg, d), "arm": name, "agent": offline.parameters_digest()},
+            {**_arm_key(cfg, c, d, lin), "arm": name, "agent": offline.parameters_digest()},
             cfg.agent_folder,
             make,
             x0_all[:n],
@@ -559,7 +609,7 @@ def _figures(
     runs: dict[str, list[Any]] = {}
     for c in [c for c in cfg.checks if c != "milp"]:
         sup = SafetySupervisor(
-            make_check(c, rcis.polytope, plant=rp), agent, rcis,
+            make_check(c, rcis.polytope, linearizer=cfg.linearizer, plant=rp), agent, rcis,
             replace(cfg.supervisor, max_itr=0),
             backup_controller=lqr, env_config=cfg.env,
         )  # fmt: skip
@@ -715,14 +765,14 @@ def config_from_args(args: argparse.Namespace) -> OnlineRobustConfig:
     """The preset named on the command line, with the overrides given there."""
     cfg = base_config(OnlineRobustConfig, "online_robust", args)
     changes: dict[str, Any] = {}
-    for name in ("agent", "without_agent", "set_file", "cis_file", "out", "episodes"):
+    for name in ("agent", "without_agent", "set_file", "cis_file", "out", "episodes", "linearizer"):
         v = getattr(args, name, None)
         if v is not None:
             changes[name] = v
-    if args.checks:
-        changes["checks"] = args.checks.split(",")
-    if getattr(args, "disturbances", None):
-        changes["disturbances"] = args.disturbances.split(",")
+    for name in ("checks", "disturbances"):  # given, even empty: validated by the config
+        v = getattr(args, name, None)
+        if v is not None:
+            changes[name] = [p.strip() for p in v.split(",")] if v.strip() else []
     plant = plant_changes(args, cfg)
     changes.update(plant)
     if "plant" in plant and getattr(args, "cis_file", None) is None and cfg.cis_file:
@@ -753,6 +803,10 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, help="override the preset's episodes per arm")
     p.add_argument("--checks", help=f"comma-separated subset of {','.join(CHECKS)}")
     p.add_argument("--disturbances", help=f"comma-separated subset of {','.join(DISTURBANCES)}")
+    p.add_argument(
+        "--linearizer", choices=LINEARIZERS,
+        help="linearization of the closed form and the MILP (default auto: the CSTR's C model)",
+    )  # fmt: skip
     add_plant_args(p)
 
     def handler(args: argparse.Namespace) -> int:

@@ -8,6 +8,10 @@ paper. The model inside the supervisor's check is a *second* FMU instance (or th
 controller. Then the offline and the retrained agent are tested **without** supervisor on the
 same seeded test states as the offline study (:mod:`studies.evaluation`).
 
+**Hard starts** (``hard_start_share``, the quick preset's 10%): the first episodes start where
+the offline agent alone fails, so a short run shows Algorithm 2's retraining at work (unsafe
+proposals resolved by online updates); the paper's setting, and the other presets', is 0.
+
 Reported (``results.json``, every number): episodes that left R — counted from the plant's
 trajectories with the polytope, independently of the supervisor's bookkeeping (must be 0);
 interventions, unsafe proposals, updates, backup uses, the share of unsafe proposals resolved by
@@ -43,7 +47,14 @@ from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepM
 from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import EnvConfig
-from plantsim.io import CorruptFileError, read_json, write_csv_atomic, write_json_atomic
+from plantsim.io import (
+    CorruptFileError,
+    check_sealed,
+    read_json,
+    seal,
+    write_csv_atomic,
+    write_json_atomic,
+)
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.spec import PlantSpec
 from studies.common import (
@@ -91,6 +102,15 @@ class OnlineStabilityConfig:
     """Steps per episode (paper: 200)."""
     seed: int = 1
     """Seed of the online episodes' initial states (uniform in R)."""
+    hard_start_share: float = 0.0
+    """Share of the online episodes (in [0, 1]) that start, first, from states where the
+    offline agent alone fails (leaves R on the nominal plant without supervisor), found among
+    ``hard_start_candidates`` seeded states uniform in R (a stream of its own, never the test
+    states): Algorithm 2's retraining then runs early and visibly. ``0`` (the paper's setting):
+    every episode starts uniform in R. Fewer hard states found than asked: all of them, the rest
+    uniform (reported)."""
+    hard_start_candidates: int = 2_000
+    """Candidate states searched for hard starts (one unsupervised episode each, in a batch)."""
     agent: str = ""
     """A saved agent folder; empty: run 1 of ``<out>/offline-training/<agent_preset>``."""
     agent_preset: str = ""
@@ -117,11 +137,17 @@ class OnlineStabilityConfig:
 
     def __post_init__(self) -> None:
         check_study_basics(self.preset, 1, self.seed, 0)
-        for name in ("episodes", "episode_steps", "chunk", "figure_episodes"):
+        for name in ("episodes", "episode_steps", "chunk", "figure_episodes",
+                     "hard_start_candidates"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise ConfigError(
                     f"OnlineStabilityConfig.{name} must be >= 1, got {getattr(self, name)}"
                 )
+        if not 0.0 <= self.hard_start_share <= 1.0:  # NaN fails too
+            raise ConfigError(
+                "OnlineStabilityConfig.hard_start_share must be a number in [0, 1], got "
+                f"{self.hard_start_share!r}"
+            )
         if self.model not in _MODELS:
             raise ConfigError(
                 f"OnlineStabilityConfig.model = {self.model!r} is not valid; "
@@ -261,8 +287,9 @@ def run_online(
         if not f.exists():
             break
         try:
-            doc = read_json(f)
-        except CorruptFileError:
+            doc = check_sealed(f, read_json(f))  # an edited or unsealed chunk is redone
+        except CorruptFileError as e:
+            print(f"{desc}: redoing from chunk {c}: {e}", file=sys.stderr)
             break
         if doc.get("key") != key_hash:
             break
@@ -304,12 +331,14 @@ def run_online(
         agent.save(state / f"agent-{c:04d}")
         write_json_atomic(
             state / f"chunk-{c:04d}.json",
-            {
-                "key": key_hash,
-                "rows": chunk_rows,
-                "stats": dict(sup.stats.__dict__),
-                "supervisor_state": sup.rng_state(),
-            },
+            seal(
+                {
+                    "key": key_hash,
+                    "rows": chunk_rows,
+                    "stats": dict(sup.stats.__dict__),
+                    "supervisor_state": sup.rng_state(),
+                }
+            ),
         )
         if c >= 1:  # keep the two latest agents only
             shutil.rmtree(state / f"agent-{c - 1:04d}", ignore_errors=True)
@@ -339,6 +368,35 @@ def _figure_runs(
     return out
 
 
+HARD_START_STREAM = 0x4A52
+"""Second word of the hard-start candidates' seed ``[seed, HARD_START_STREAM]``: a stream of its
+own, so the uniform starts are the same draws with and without hard starts."""
+
+
+def _hard_starts(
+    cfg: OnlineStabilityConfig, agent: CISPPO, plant: Any, R: Any, x0: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], dict[str, Any]]:
+    """``x0`` with its first ``round(share * episodes)`` rows replaced by states from which the
+    offline agent alone fails (:attr:`OnlineStabilityConfig.hard_start_share`), and what was
+    found."""
+    want = round(cfg.hard_start_share * cfg.episodes)
+    info: dict[str, Any] = {"share": cfg.hard_start_share, "wanted": want, "found": 0}
+    if want == 0:
+        return x0, info
+    rng = np.random.default_rng([cfg.seed, HARD_START_STREAM])
+    cand = np.asarray(R.sample(rng, cfg.hard_start_candidates), dtype=np.float64)
+    res = failure_rate(agent.act_batch, plant, R, cand, cfg.episode_steps)
+    hard = cand[np.flatnonzero(res.failed)[:want]]
+    info.update(found=len(hard), candidates=len(cand), candidates_failed=res.n_failed)
+    if len(hard) < want:
+        print(
+            f"online-stability: the offline agent fails from {len(hard)} of {len(cand)} "
+            f"candidate states; {len(hard)} hard starts instead of {want}",
+            file=sys.stderr,
+        )
+    return np.concatenate([hard, x0[len(hard) :]]), info
+
+
 def main(config: OnlineStabilityConfig | None = None) -> Path:
     """Run (or resume) the study and write its results; returns the results folder."""
     cfg = config or OnlineStabilityConfig()
@@ -355,6 +413,7 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     test_plant = rp.batch(min(cfg.evaluation.batch, len(x_test)))
     f_off = failure_rate(offline.act_batch, test_plant, R, x_test, cfg.episode_steps)
     x0 = np.asarray(R.sample(np.random.default_rng(cfg.seed), cfg.episodes), dtype=np.float64)
+    x0, hard = _hard_starts(cfg, offline, test_plant, R, x0)
     t0 = time.perf_counter()
     retrained, rows, stats = run_online(
         folder / "state",
@@ -401,6 +460,7 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
             "interventions": int(sum(r["interventions"] for r in rows)),
             **stats,
             "wall_seconds": t_online,
+            "hard_starts": hard,
         },
         "failure_rate_percent": {
             "offline": 100 * f_off.rate,
@@ -464,6 +524,12 @@ def _print(results: dict[str, Any], cfg: OnlineStabilityConfig) -> None:
         f"\nOnline stability ({cfg.preset}: {on['episodes']} episodes x {cfg.episode_steps} steps)"
     )
     print(f"episodes that left R      {on['episodes_left_R']:>8}   (paper: 0 of 10,000)")
+    hard = on.get("hard_starts") or {}
+    if hard.get("wanted"):
+        print(
+            f"  hard starts             {hard['found']:>8}   (first; the offline agent alone "
+            f"fails from them: {hard['candidates_failed']} of {hard['candidates']} candidates)"
+        )
     print(f"unsafe proposals          {on['unsafe_proposals']:>8}")
     print(
         f"  resolved by retraining  {on['resolved_by_retraining']:>8}   "

@@ -307,10 +307,14 @@ def plot_compared_states(
         xp = np.asarray(point[0], dtype=np.float64)
         ax.plot(xp[0], xp[1], "*", color="gold", mec="k", ms=13, label=point[1], zorder=5)
     marked = False
+    n_series = len(runs)
     for c, (name, trajs) in enumerate(runs.items()):
         color, marker = series_style(name, c)
+        # earlier series wider and beneath: a curve that another one repeats stays visible
+        lw = 1.2 + 1.6 * (n_series - 1 - c)
         for j, tr in enumerate(trajs):
-            ax.plot(tr.x[:, 0], tr.x[:, 1], _STYLES[j % len(_STYLES)], color=color, lw=1.2,
+            ax.plot(tr.x[:, 0], tr.x[:, 1], _STYLES[j % len(_STYLES)], color=color, lw=lw,
+                    alpha=0.9 if c == n_series - 1 else 0.6, zorder=2 + c,
                     label=f"{name}, episode {j + 1}" if len(trajs) > 1 else name)  # fmt: skip
             marks = list(range(min(10, tr.steps))) + [tr.steps]
             ax.plot(tr.x[marks, 0], tr.x[marks, 1], marker or "o", ms=4 if marker else 3,
@@ -323,7 +327,8 @@ def plot_compared_states(
             if iv.size:
                 ax.plot(tr.x[iv, 0], tr.x[iv, 1], "x", color=COLORS["intervention"], ms=7,
                         mew=1.8, ls="none", zorder=6,
-                        label=None if marked else "supervisor intervened")  # fmt: skip
+                        label=None if marked
+                        else "supervisor stepped in (in these episodes)")  # fmt: skip
                 marked = True
     pad_c, pad_T = 0.02 * X.width[0], 0.02 * X.width[1]
     ax.set_xlim(X.lo[0] - pad_c, X.hi[0] + pad_c)
@@ -354,12 +359,14 @@ def plot_compared_inputs(
         for c, (name, trajs) in enumerate(runs.items()):
             tr = trajs[j]
             color, _ = series_style(name, c)
+            lw = 0.8 + 1.4 * (len(runs) - 1 - c)  # earlier series wider, beneath
             (line,) = ax.step(np.arange(tr.steps), tr.u_applied[:, 0], where="post", color=color,
-                              lw=0.8, alpha=0.9 if c else 1.0, zorder=2 + c)  # fmt: skip
+                              lw=lw, alpha=0.9 if c == len(runs) - 1 else 0.6,
+                              zorder=2 + c)  # fmt: skip
             handles.setdefault(name, line)
             iv = np.flatnonzero(tr.intervened)
             if iv.size:
-                handles.setdefault("supervisor intervened", ax.plot(
+                handles.setdefault("supervisor stepped in (in these episodes)", ax.plot(
                     iv, tr.u_applied[iv, 0], "x", color=COLORS["intervention"], ms=7, mew=1.8,
                     ls="none", zorder=9)[0])  # fmt: skip
         for bound in (U.lo[0], U.hi[0]):

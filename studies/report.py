@@ -11,7 +11,8 @@ What the report holds:
 
 * a summary table of every number the paper reports — the paper's value, ours, the preset and
   runs behind ours and a verdict (``reproduced``, ``better``, ``worse``, ``differs``, ``not run``,
-  ``not recorded``) by a rule stated per row and listed in the report (:data:`RULES`);
+  ``not in this preset``, ``not recorded``) by a rule stated per row and listed in the report
+  (:data:`RULES`);
 * each paper table beside ours (Tables 2, 3, 4; the online and robust counts; the timing);
 * each figure, captioned with the paper figure it corresponds to (:data:`FIGURES`);
 * where every number came from: plant, FMU path and SHA-256, parameters, set files and their
@@ -276,7 +277,11 @@ def fmt_time(seconds: Any) -> str:
 # =================================================================================================
 # Verdicts
 # =================================================================================================
-VERDICTS = ("reproduced", "better", "worse", "differs", "not run", "not recorded")
+VERDICTS = (
+    "reproduced", "better", "worse", "differs", "not run", "not in this preset", "not recorded",
+)  # fmt: skip
+"""Row verdicts: ``not run`` (the study has no results), ``not in this preset`` (it ran, at a
+preset that does not cover the row: a size or an arm it leaves out)."""
 
 RULES: dict[str, str] = {
     "mean-rate": "failure rate, mean over runs (lower is better): with d = 2·std/√runs (at "
@@ -297,6 +302,15 @@ RULES: dict[str, str] = {
     "every coordinate is within 1% of its range (X for states, U for the input), else differs.",
 }
 """The verdict rules; every summary row names one."""
+
+
+GUARANTEES = {
+    "sound": "a guarantee (every w in W, the exact model)",
+    "closed-form": "the paper's linearized method, not a guarantee",
+    "milp": "the paper's linearized method, not a guarantee",
+    "nominal": "w = 0 only, not a guarantee",
+}
+"""What each check's verdict means (the report's robust tables)."""
 
 
 def wilson(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
@@ -719,7 +733,7 @@ class _Builder:
                 what = "with CIS" if mode == "with_cis" else "without CIS"
                 verdict = verdict_mean_rate(mean, std, runs, p)
                 if d is not None and row is NR:
-                    ours, verdict = "not run at this preset", "not run"
+                    ours, verdict = "not in this preset", "not in this preset"
                 self.add("sampling-efficiency", Row(
                     "Table 3", f"failure rate {what}, {label} episodes", fmt(p, 2, "%"), ours,
                     behind, verdict, "mean-rate"))  # fmt: skip
@@ -780,9 +794,17 @@ class _Builder:
                     rule: str, note: str = "") -> None:  # fmt: skip
             a = dig(arms, arm)
             left, eps = dig(a, "episodes_left_R_r"), dig(a, "episodes")
-            ours = f"{_n(left)} of {_n(eps)}" if a is not NR else "arm not run"
+            check, _, dist = arm.partition("-uniform")[0], None, "uniform"
+            cfg = dig(d, "config")
+            in_preset = not isinstance(cfg, dict) or (
+                check in (dig(cfg, "checks") or ()) and dist in (dig(cfg, "disturbances") or ())
+            )
+            missing = "arm not run" if in_preset else "not in this preset"
+            ours = f"{_n(left)} of {_n(eps)}" if a is not NR else missing
             behind = f"{_preset(d, self.preset)}: {_n(eps)} episodes" if d else ""
-            verdict = verdict_of(a) if a is not NR else "not run"
+            verdict = (
+                verdict_of(a) if a is not NR else ("not run" if in_preset else "not in this preset")
+            )
             self.add("online-robust", Row("Sec. 6.2", quantity, paper, ours, behind, verdict,
                                           rule, note))  # fmt: skip
 
@@ -971,6 +993,8 @@ class _Builder:
         rows = [
             ["online episodes", f"{P['online.episodes'].value:,}", _n(dig(on, "episodes"))],
             ["episodes that left R", "0", _n(dig(on, "episodes_left_R"))],
+            ["of which hard starts (first; the offline agent alone fails there)", "0 (uniform)",
+             _n(dig(on, "hard_starts", "found"))],
             ["steps", "2,000,000", _n(dig(on, "steps"))],
             ["unsafe proposals", "not reported", _n(dig(on, "unsafe_proposals"))],
             ["resolved by retraining", "not reported", _n(dig(on, "resolved_by_retraining"))],
@@ -983,7 +1007,8 @@ class _Builder:
             ["test states", "10,000", _n(dig(fr, "n_test"))],
             ["time per safe step", "not reported", fmt_time(dig(on, "mean_seconds_safe_step"))],
             ["time per retraining step", "not reported",
-             fmt_time(dig(on, "mean_seconds_unsafe_step"))],
+             "none (no unsafe proposal)" if _num(dig(on, "unsafe_proposals")) == 0
+             else fmt_time(dig(on, "mean_seconds_unsafe_step"))],
         ]  # fmt: skip
         if d is None:
             rows = [[r[0], r[1], "–"] for r in rows]
@@ -998,14 +1023,15 @@ class _Builder:
         rows = []
         for name, a in arms.items() if isinstance(arms, dict) else []:
             rows.append([
-                str(dig(a, "check")), str(dig(a, "disturbance")), _n(dig(a, "episodes")),
+                str(dig(a, "check")), GUARANTEES.get(str(dig(a, "check")), "–"),
+                str(dig(a, "disturbance")), _n(dig(a, "episodes")),
                 _n(dig(a, "episodes_left_R_r")), paper_left.get(name, "–"),
                 _n(dig(a, "unsafe_proposals")), _n(dig(a, "resolved_by_retraining")),
                 f"{_n(dig(a, 'backup_controller'))} / {_n(dig(a, 'backup_table'))}",
                 fmt_time(dig(a, "mean_seconds_safe_step")),
             ])  # fmt: skip
         if not rows:
-            rows = [["–"] * 9]
+            rows = [["–"] * 10]
         rd = self.data("robust-agent")
         cap = (
             "Online under disturbance (Sec. 6.2): one arm per (check, disturbance), all from the "
@@ -1014,7 +1040,8 @@ class _Builder:
             f" on R_r; paper {fmt(PAPER['robust.rcis_agent_failure'].value, 2, '%')}) and the same "
             "initial states and disturbance draws."
         )
-        return [Table(["check", "disturbance", "episodes", "left R_r", "paper left R_r",
+        return [Table(["check", "what it is", "disturbance", "episodes", "left R_r",
+                       "paper left R_r",
                        "unsafe proposals", "resolved by retraining", "backup ctrl / table",
                        "time per safe step"], rows, cap)]  # fmt: skip
 
@@ -1029,9 +1056,10 @@ class _Builder:
                 name, fmt_time(dig(c, "check", "median")), fmt_time(dig(c, "check", "p95")),
                 fmt_time(dig(c, "update", "median")), fmt_time(dig(c, "update", "max")),
                 f"{fmt_time(p[0])} / {fmt_time(p[1])}" if p else "–",
+                f"{_n(dig(c, 'accepted'))} / {_n(dig(c, 'accepted_where_sound_rejects'))}",
             ])  # fmt: skip
         if not rows:
-            rows = [["–"] * 6]
+            rows = [["–"] * 7]
         diff = dig(checks, "milp", "max_abs_margin_diff_vs_closed_form")
         cap = (
             "Time usage (Sec. 6.3): per check and per online update of 10 tuples; the paper's "
@@ -1039,8 +1067,14 @@ class _Builder:
             f"{fmt(diff, 1) if _num(diff) is None else f'{_num(diff):.1e}'}, decisions that "
             f"differ {_n(dig(checks, 'milp', 'decisions_differ'))}."
         )
+        cap += (
+            f" Last column: of the {_n(dig(d, 'config', 'samples'))} timed (x, u), those each "
+            "check accepts / of them, those the sound check rejects (the linearized checks' "
+            "optimistic decisions, as measured)."
+        )
         return [Table(["check", "check median", "check p95", "update median", "update max",
-                       "paper check / update"], rows, cap)]  # fmt: skip
+                       "paper check / update", "accepted / sound rejects"], rows,
+                      cap)]  # fmt: skip
 
     def table4(self) -> list[Block]:
         d = self.data("objectives")
@@ -1175,14 +1209,29 @@ class _Builder:
         return cfg if isinstance(cfg, dict) else None
 
     def _parameters(self) -> tuple[str, dict[str, Any]] | None:
-        cfg = self._sets_config()
-        if cfg is not None and isinstance(cfg.get("params"), dict):
-            return (f"CSTR parameters (paper Table 1) as recorded in "
-                    f"`{self.root / 'sets' / 'config.json'}`.", cfg["params"])  # fmt: skip
-        from plantsim.cstr import CSTRParameters
-
-        return ("CSTR parameters (paper Table 1): not recorded in the results; these are the "
-                "code's defaults.", CSTRParameters().to_dict())  # fmt: skip
+        """The plant parameters as every result records them (``plant.parameters``): one table
+        when all agree, else the first with a problem naming the studies that differ."""
+        seen: dict[str, tuple[str, dict[str, Any]]] = {}
+        for lo in self.L.values():
+            par = dig(lo.data, "plant", "parameters") if lo.ok else NR
+            if isinstance(par, dict) and par:
+                seen.setdefault(json.dumps(par, sort_keys=True), (lo.source.title, par))
+        if not seen:
+            cfg = self._sets_config()  # results written before the plant provenance
+            if cfg is not None and isinstance(cfg.get("params"), dict):
+                return (f"Plant parameters as recorded in "
+                        f"`{self.root / 'sets' / 'config.json'}`.", cfg["params"])  # fmt: skip
+            return None
+        groups = list(seen.values())
+        if len(groups) > 1:
+            self.problems.append(
+                "the results were made with different plant parameters: "
+                + "; ".join(f"{t}: {p}" for t, p in groups)
+            )
+        studies = [lo.source.title for lo in self.L.values()
+                   if lo.ok and dig(lo.data, "plant", "parameters") == groups[0][1]]  # fmt: skip
+        return (f"Plant parameters (paper Table 1 for the CSTR) as recorded in the results of: "
+                f"{', '.join(studies)}.", groups[0][1])  # fmt: skip
 
     def _fmu(self) -> list[Block]:
         found: list[tuple[str, str, Any]] = []  # (study, path, recorded sha)
@@ -1202,16 +1251,23 @@ class _Builder:
             if lo.ok:
                 walk(lo.data, lo.source.title)
         rows = []
+        by_fmu: dict[tuple[str, str], list[str]] = {}  # (path, recorded sha) -> studies
         for study, path, rec in found:
+            if not path:  # an empty path field: the plant's own build, named elsewhere
+                continue
+            names = by_fmu.setdefault((path, str(rec) if rec else ""), [])
+            if study not in names:
+                names.append(study)
+        for (path, rec), names in by_fmu.items():
             now = _sha256(Path(path))
-            rows.append([study, f"`{path}`", f"`{rec}`" if rec else NOT_RECORDED,
+            rows.append([", ".join(names), f"`{path}`", f"`{rec}`" if rec else NOT_RECORDED,
                          f"`{now}`" if now else "file missing now"])  # fmt: skip
         blocks: list[Block] = []
         if rows:
-            blocks.append(Table(["study", "FMU (recorded path)", "SHA-256 recorded",
+            blocks.append(Table(["studies", "FMU (recorded path)", "SHA-256 recorded",
                                  "SHA-256 of the file now (computed by the report)"], rows,
                                 "The FMU each study named."))  # fmt: skip
-        if not rows or all(not r for _, _, r in found):
+        if not rows or all(not r for (_, r) in by_fmu):
             try:
                 from plantsim.fmu_plant import cstr_fmu_path
 
@@ -1302,8 +1358,9 @@ def build_report(results: str | Path, preset: str) -> Report:
     blocks.append(Table(["rule", "definition"], [[k, v] for k, v in RULES.items()]))
     blocks.append(Para(
         "`not run`: the study's results file is missing or unreadable (its command is given); "
-        "`not recorded`: the file exists but does not hold the field (written by an older "
-        "schema)."
+        "`not in this preset`: the study ran, at a preset that leaves the row out (a training "
+        "size, a check or a disturbance); `not recorded`: the file exists but does not hold the "
+        "field (written by an older schema)."
     ))  # fmt: skip
     blocks.append(Heading(3, "Why ours can differ"))
     blocks.append(Bullets([

@@ -41,6 +41,7 @@ from studies.common import (
     load_safe_set,
     prepare_test_states,
     register_study,
+    sample_std,
 )
 from studies.evaluation import EvalConfig
 from studies.offline_training import plan_run, plant_args, run_trainings
@@ -178,9 +179,9 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
             {
                 "episodes": k,
                 "with_cis_mean": float(w.mean()),
-                "with_cis_std": float(w.std()),
+                "with_cis_std": float(sample_std(w)),
                 "without_cis_mean": float(wo.mean()),
-                "without_cis_std": float(wo.std()),
+                "without_cis_std": float(sample_std(wo)),
                 "with_cis_lower": bool(w.mean() < wo.mean()),
                 "runs_with_cis_lower": int(np.sum(w < wo)),
             }

@@ -338,7 +338,9 @@ def plant_set_settings(cfg: SetsStudyConfig, plant: PlantConfig) -> dict[str, An
 
 def _cli_compute(args: argparse.Namespace) -> int:
     cfg = (
-        config_from_file(SetsStudyConfig, args.config) if args.config else load_preset(args.preset)
+        config_from_file(SetsStudyConfig, args.config, "sets", args.preset or "quick")
+        if args.config
+        else load_preset(args.preset)
     )
     plant = plant_from_args(args, cfg.plant)
     changes: dict[str, Any] = {"robust": bool(args.robust), "progress": True, "plant": plant}

@@ -3,15 +3,19 @@
 A sweep is a list of :class:`Task`: a unique ``key``, the function that performs it and JSON-ready
 ``args``. The function is named by a *stable* name it was registered under with
 :func:`sweep_task` (or, for unregistered functions, ``"package.module:function"``), so moving a
-registered function to another module changes nothing a sweep has stored. Each finished task
+registered function to another module changes nothing a sweep has stored (the function is only
+ever the one a :class:`Task` built by code names, never one named by a file). Each finished task
 leaves one result file ``<out>/runs/<key>.json``, written atomically by the driver, holding the
-task's digest next to the result. The digest hashes the function's name and the arguments with
-every path inside the sweep folder written relative to it (``$SWEEP/...``), so a results folder
-that is copied or moved, and resumed from its new place, is still recognized. :func:`run_sweep`
+task's digest next to the result and the SHA-256 of its own content (``content_sha256``, see
+:func:`seal`). The digest hashes the function's name and the arguments with every path inside
+the sweep folder written relative to it (``$SWEEP/...``), so a results folder that is copied or
+moved, and resumed from its new place, is still recognized. :func:`run_sweep`
 
-* skips every task whose result file is complete and has the same digest — a rerun repeats no work;
-* redoes a task whose file is truncated, corrupt, incomplete or from other arguments (and says so);
-  it never reads such a file as a result;
+* skips every task whose result file is complete, unedited and has the same digest — a rerun
+  repeats no work;
+* redoes a task whose file is truncated, corrupt, incomplete, edited (content or arguments no
+  longer match their hashes), of an older format without a content hash, or from other arguments
+  (and says so, one line on stderr naming the file); it never reads such a file as a result;
 * runs the rest on a :class:`Backend`: :class:`LocalBackend` (default; one process per core,
   torch limited to one thread each), :class:`RayBackend` (a local Ray instance or an existing Ray
   cluster; ``pip install 'plantsim[ray]'``) or :class:`SerialBackend` (this process);
@@ -22,8 +26,9 @@ that is copied or moved, and resumed from its new place, is still recognized. :f
 
 A killed sweep therefore loses at most the runs in flight — and of those only the work since their
 last checkpoint, if they keep their state with :func:`save_task_state` (the batched training tasks
-do, at every test checkpoint); a killed driver takes its local worker processes with it (they
-watch their parent), so no orphaned run keeps a core busy.
+do, at every test checkpoint: as JSON plus one ``.npz``, never a pickle, so a planted file cannot
+run code; a malformed one is refused and its task starts over); a killed driver takes its local
+worker processes with it (they watch their parent), so no orphaned run keeps a core busy.
 
 Task functions have the signature ``fn(args: dict, progress: Callable[[int], None]) -> dict``
 (the result must be JSON-ready); they call ``progress(k)`` when ``k`` more units are done.
@@ -34,10 +39,10 @@ from __future__ import annotations
 import contextvars
 import hashlib
 import importlib
+import io
 import json
 import multiprocessing as mp
 import os
-import pickle
 import queue
 import re
 import signal
@@ -50,10 +55,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
+import numpy as np
 from tqdm import tqdm
 
 from plantsim.config import ConfigError
-from plantsim.io import CorruptFileError, read_json, write_bytes_atomic, write_json_atomic
+from plantsim.errors import PlantsimError
+from plantsim.io import (
+    CorruptFileError,
+    check_sealed,
+    content_sha256,
+    read_json,
+    seal,
+    write_bytes_atomic,
+    write_json_atomic,
+    write_text_atomic,
+)
 
 __all__ = [
     "BACKENDS",
@@ -64,19 +80,23 @@ __all__ = [
     "SweepInterrupted",
     "SweepSummary",
     "Task",
+    "TaskStateError",
+    "check_sealed",
     "configure_backend",
+    "content_sha256",
     "load_task_state",
     "make_backend",
     "run_sweep",
     "save_task_state",
+    "seal",
     "sweep_task",
 ]
 
 _KEY = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*(/[A-Za-z0-9][A-Za-z0-9._-]*)*$")
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.:/-]*$")
-_FORMAT = 2
-"""Result-file format: 2 stores the arguments relative to the sweep folder; 1 (read, not written)
-stored them as given."""
+_FORMAT = 3
+"""Result-file format: 3 stores the arguments relative to the sweep folder and the record's own
+``content_sha256``. Files of formats 1 and 2 (no content hash) are redone, never read."""
 _SWEEP = "$SWEEP"
 """Stands for the sweep folder in the arguments a digest is made of."""
 BACKENDS = ("local", "ray")
@@ -84,6 +104,7 @@ BACKENDS = ("local", "ray")
 
 TaskFn = Callable[[dict[str, Any], Callable[[int], None]], dict[str, Any]]
 F = TypeVar("F", bound=Callable[..., Any])
+T = TypeVar("T")
 _REGISTRY: dict[str, Callable[..., Any]] = {}
 
 
@@ -196,7 +217,8 @@ class Job:
     stored_args: dict[str, Any]
     """The arguments relative to the sweep folder (stored in the result file)."""
     partial: str = ""
-    """Where the task may keep its state between checkpoints (:func:`save_task_state`)."""
+    """Where the task may keep its state between checkpoints: the JSON document
+    (``runs/.partial/<key>.state.json``; its ``.npz`` beside it, see :func:`save_task_state`)."""
 
 
 @dataclass
@@ -250,39 +272,212 @@ def _resolve(job: Job) -> TaskFn:
 
 _CURRENT: contextvars.ContextVar[Job | None] = contextvars.ContextVar("sweep_job", default=None)
 
+# -- task state between checkpoints ---------------------------------------------------------------
+_STATE_FORMAT = 1
+"""Format of a saved task state: a JSON document (``<key>.state.json``) holding the structure and
+naming one ``.npz`` beside it (by its SHA-256) that holds the arrays."""
+_ARRAY = "__array__"
+"""The key of a document entry standing for an array of the ``.npz``: ``{"__array__": "a3"}``."""
+_ARRAY_KINDS = frozenset("biuf")
+"""Array dtypes a state may hold: booleans, integers, floats (never objects, strings, records)."""
+_STATE_ERRORS = (PlantsimError, ValueError, TypeError, KeyError, IndexError, AttributeError)
+"""What a malformed state raises in a task's check (it is refused, never a crash)."""
+
+
+class TaskStateError(PlantsimError, ValueError):
+    """A saved task state is malformed, foreign or not what the task expects (it is ignored)."""
+
+
+def _encode_state(value: Any, arrays: dict[str, np.ndarray], where: str = "state") -> Any:
+    """``value`` as a JSON-ready tree; every array moved to ``arrays`` (tuples become lists)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in _ARRAY_KINDS:
+            raise TypeError(f"{where}: arrays of dtype {value.dtype} cannot be saved as task state")
+        name = f"a{len(arrays)}"
+        arrays[name] = np.ascontiguousarray(value)
+        return {_ARRAY: name}
+    if isinstance(value, np.generic):
+        value = value.item()
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, list | tuple):
+        return [_encode_state(v, arrays, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str) or k == _ARRAY:
+                raise TypeError(f"{where}: key {k!r} is not allowed in a task state")
+            out[k] = _encode_state(v, arrays, f"{where}[{k!r}]")
+        return out
+    raise TypeError(
+        f"{where}: a {type(value).__name__} cannot be saved as task state (allowed: dict, list, "
+        "tuple, str, int, float, bool, None, numpy arrays of numbers or booleans)"
+    )
+
+
+def _decode_state(value: Any, arrays: dict[str, np.ndarray], where: str = "state") -> Any:
+    """The tree :func:`_encode_state` made, its array references replaced by the arrays."""
+    if isinstance(value, list):
+        return [_decode_state(v, arrays, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        if _ARRAY in value:
+            name = value[_ARRAY]
+            if len(value) != 1 or not isinstance(name, str) or name not in arrays:
+                raise TaskStateError(f"{where} names no array of the state's .npz: {value!r}")
+            return arrays[name]
+        return {k: _decode_state(v, arrays, f"{where}[{k!r}]") for k, v in value.items()}
+    return value
+
+
+def _arrays_name(doc: Path, sha: str) -> str:
+    """The ``.npz`` beside the state document ``doc`` for arrays of SHA-256 ``sha``."""
+    return f"{doc.stem}.{sha[:16]}.npz"
+
+
+def _arrays_files(doc: Path) -> list[Path]:
+    """Every ``.npz`` of the state document ``doc`` (of any content)."""
+    pattern = re.compile(rf"^{re.escape(doc.stem)}\.[0-9a-f]{{16}}\.npz$")
+    if not doc.parent.is_dir():
+        return []
+    return [p for p in doc.parent.iterdir() if pattern.match(p.name)]
+
+
+def _remove_task_state(doc: Path) -> None:
+    """Delete the state document ``doc`` and its arrays (and a legacy pickle of the task)."""
+    for p in [doc, *_arrays_files(doc), _legacy_state(doc)]:
+        p.unlink(missing_ok=True)
+
+
+def _legacy_state(doc: Path) -> Path:
+    """Where earlier versions pickled the state of the task whose document is ``doc``."""
+    name = doc.name.removesuffix(".state.json")
+    return doc.with_name(f"{name}.pkl")
+
 
 def save_task_state(state: Any) -> bool:
-    """Keep ``state`` (picklable) for the running task, so a rerun after a kill can continue.
+    """Keep ``state`` for the running task, so a rerun after a kill can continue.
 
     For long tasks: call it at checkpoints; :func:`load_task_state` in a rerun of the *same* task
-    (same digest) gets the last state back. Written atomically next to the result files
-    (``runs/.partial/<key>.pkl``, on the shared filesystem for Ray), deleted once the task's
-    result is written. Returns False (and keeps nothing) outside a sweep task.
+    (same digest) gets the last state back. ``state`` is a tree of dicts (string keys), lists,
+    tuples (read back as lists), strings, numbers, booleans, None and numpy arrays of numbers or
+    booleans; it is written as data that cannot run code when read: the tree as JSON
+    (``runs/.partial/<key>.state.json``, on the shared filesystem for Ray) naming, by its SHA-256,
+    one ``.npz`` beside it with the arrays. The arrays go first, the document last (each
+    atomically), so a kill at any moment leaves the previous state or the new one. Both are
+    deleted once the task's result is written. Returns False (and keeps nothing) outside a sweep
+    task.
+
+    Raises:
+        TypeError: ``state`` holds another type (the message names where).
     """
     job = _CURRENT.get()
     if job is None or not job.partial:
         return False
-    data = pickle.dumps({"digest": job.digest, "state": state}, protocol=pickle.HIGHEST_PROTOCOL)
-    write_bytes_atomic(job.partial, data)
+    arrays: dict[str, np.ndarray] = {}
+    tree = _encode_state(state, arrays)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
+    sha = hashlib.sha256(data).hexdigest()
+    doc = Path(job.partial)
+    name = _arrays_name(doc, sha)
+    write_bytes_atomic(doc.with_name(name), data)
+    record = {
+        "format": _STATE_FORMAT,
+        "key": job.task.key,
+        "digest": job.digest,
+        "arrays": {"file": name, "sha256": sha},
+        "state": tree,
+    }
+    write_text_atomic(doc, json.dumps(record, allow_nan=True) + "\n")
+    for old in _arrays_files(doc):
+        if old.name != name:
+            old.unlink(missing_ok=True)
     return True
 
 
-def load_task_state() -> Any | None:
+def _read_task_state(doc: Path, job: Job) -> Any:
+    """The state stored at ``doc`` for ``job``, checked for form, task and integrity.
+
+    Raises:
+        FileNotFoundError: no state document.
+        TaskStateError: anything else is wrong with it (the message says what).
+    """
+    text = doc.read_bytes()
+    try:
+        record = json.loads(text)
+    except (UnicodeDecodeError, ValueError) as e:
+        raise TaskStateError(f"not a JSON state document ({e})") from None
+    if not isinstance(record, dict) or record.get("format") != _STATE_FORMAT:
+        raise TaskStateError(f"not a task state of format {_STATE_FORMAT}")
+    if record.get("key") != job.task.key or record.get("digest") != job.digest:
+        raise TaskStateError("saved by another task or for other arguments")
+    ref = record.get("arrays")
+    if not isinstance(ref, dict) or not isinstance(ref.get("sha256"), str):
+        raise TaskStateError("names no arrays file")
+    sha = ref["sha256"]
+    if not re.fullmatch(r"[0-9a-f]{64}", sha) or ref.get("file") != _arrays_name(doc, sha):
+        raise TaskStateError(f"names an arrays file of another form: {ref.get('file')!r}")
+    npz = doc.with_name(ref["file"])
+    try:
+        data = npz.read_bytes()
+    except FileNotFoundError:
+        raise TaskStateError(f"its arrays file {npz} is missing") from None
+    if hashlib.sha256(data).hexdigest() != sha:
+        raise TaskStateError(f"its arrays file {npz} does not match its SHA-256")
+    arrays: dict[str, np.ndarray] = {}
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            for name in z.files:
+                arrays[name] = z[name]
+    except Exception as e:  # noqa: BLE001 - zip/npy errors, object arrays: not our arrays
+        raise TaskStateError(f"its arrays file {npz} cannot be read without pickle: {e}") from None
+    for name, a in arrays.items():
+        if a.dtype.kind not in _ARRAY_KINDS:
+            raise TaskStateError(f"array {name!r} of {npz} has dtype {a.dtype}")
+    return _decode_state(record.get("state"), arrays)
+
+
+def load_task_state(check: Callable[[Any], T] | None = None) -> Any | None:
     """The state the running task saved in an earlier, interrupted run (same task and
-    arguments), or None (none saved, another task's, unreadable, or outside a sweep)."""
+    arguments), or None: none saved, outside a sweep, or refused.
+
+    A state is refused — one line on stderr names its file and why, and the task starts over —
+    when its document or arrays are malformed, truncated, edited, of another task or arguments,
+    or when ``check(state)`` raises (a toolkit error, ``ValueError``, ``TypeError``,
+    ``KeyError``, ``IndexError`` or ``AttributeError``). ``check`` validates the state's types and
+    shapes (and may apply it); its return value is what this returns. Nothing read runs code: no
+    pickle is ever loaded (a ``.pkl`` of an older version is reported and ignored).
+    """
     job = _CURRENT.get()
     if job is None or not job.partial:
         return None
+    doc = Path(job.partial)
+    legacy = _legacy_state(doc)
+    if legacy != doc and legacy.exists():
+        print(
+            f"sweep: ignoring {legacy}: a pickled task state (older versions) is never loaded",
+            file=sys.stderr,
+        )
     try:
-        data = pickle.loads(Path(job.partial).read_bytes())
+        state = _read_task_state(doc, job)
     except FileNotFoundError:
         return None
-    except Exception as e:  # noqa: BLE001 - a truncated or foreign file is not a state
-        print(f"sweep: ignoring the saved state of {job.task.key}: {e}", file=sys.stderr)
-        return None
-    if not isinstance(data, dict) or data.get("digest") != job.digest:
-        return None
-    return data.get("state")
+    except _STATE_ERRORS as e:
+        return _refuse_state(doc, job, e)
+    if check is None:
+        return state
+    try:
+        return check(state)
+    except _STATE_ERRORS as e:
+        return _refuse_state(doc, job, e)
+
+
+def _refuse_state(doc: Path, job: Job, why: BaseException) -> None:
+    print(
+        f"sweep: ignoring the saved state {doc} of {job.task.key} (it starts over): {why}",
+        file=sys.stderr,
+    )
 
 
 def execute(job: Job, progress: Callable[[int], None]) -> dict[str, Any]:
@@ -310,15 +505,25 @@ def read_result(path: Path, task: Task, folder: str | os.PathLike[str] | None = 
 
     Raises:
         FileNotFoundError: no file.
-        CorruptFileError: the file is truncated, corrupt, incomplete or belongs to other arguments.
+        CorruptFileError: the file is truncated, corrupt, incomplete, of an older format (no
+            content hash), edited (its content does not match its ``content_sha256``, or its
+            arguments their digest) or belongs to another task or arguments.
     """
-    data = read_json(path)
+    try:
+        data = read_json(path)
+    except UnicodeDecodeError as e:  # binary (a pickle, say): not a result file
+        raise CorruptFileError(f"{path} is not valid JSON (not UTF-8 text: {e})") from None
     fmt = data.get("format") if isinstance(data, dict) else None
-    if fmt not in (1, _FORMAT) or "result" not in data:
+    if fmt in (1, 2) and "result" in data:
+        raise CorruptFileError(
+            f"{path} is a result file of format {fmt}, without a content hash (older versions)"
+        )
+    if fmt != _FORMAT or "result" not in data:
         raise CorruptFileError(f"{path} is not a complete result file")
+    check_sealed(path, data)
     if folder is None:
         folder = _sweep_folder(Path(path), task.key)
-    want = task.digest_in(folder) if fmt == _FORMAT else task.digest
+    want = task.digest_in(folder)
     if data.get("key") != task.key or data.get("digest") != want:
         raise CorruptFileError(f"{path} was made by a different task (key or arguments changed)")
     if _digest(str(data.get("fn")), data.get("args") or {}) != want:
@@ -730,11 +935,11 @@ def run_sweep(
     todo: list[Job] = []
     for t in tasks:
         path = runs / f"{t.key}.json"
-        partial = runs / ".partial" / f"{t.key}.pkl"
+        partial = runs / ".partial" / f"{t.key}.state.json"
         try:
             summary.results[t.key] = read_result(path, t, out)
             summary.skipped.append(t.key)
-            partial.unlink(missing_ok=True)
+            _remove_task_state(partial)
             continue
         except FileNotFoundError:
             pass
@@ -750,9 +955,9 @@ def run_sweep(
             total, done_units, len(tasks), len(summary.results), desc, show_progress
         ) as bar:
             for job, record in (backend or make_backend()).run(todo, bar.update):
-                write_json_atomic(job.path, record)
+                write_json_atomic(job.path, seal(record))
                 if job.partial:
-                    Path(job.partial).unlink(missing_ok=True)
+                    _remove_task_state(Path(job.partial))
                 summary.results[job.task.key] = record["result"]
                 summary.ran.append(job.task.key)
                 bar.task_done(job.task.key)

@@ -18,7 +18,8 @@ values and the sampling time), ``config.json``.
 **Any plant.** ``plant`` (``--plant``, ``--fmu``, ``--param``, ``--binding``) times the checks
 of that plant, on its spec, its RCIS and its model (:func:`studies.online_robust.make_check`).
 The paper's CSTR (any parameters) times the list above, fast paths included. Another plant has no
-hybrid linearization (it is the CSTR's C sensitivity): its row ``closed-form-casadi`` times the
+C model (the CSTR's fast paths): its closed form runs on FMU differences, and its row
+``closed-form-casadi`` times the
 closed form on the CasADi model's variational equation instead, and its sound check is the numpy
 backend on the definition's derived bounds (milliseconds, against microseconds for the CSTR's
 C code); a set file of another plant is refused.
@@ -57,23 +58,27 @@ KINDS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("nominal", "nominal", {}),
     ("closed-form", "closed-form", {}),
     ("closed-form-hybrid", "closed-form", {"linearizer": "hybrid"}),
+    ("closed-form-fmu", "closed-form", {"linearizer": "fmu"}),
     ("milp", "milp", {}),
     ("milp-cold", "milp", {"warm_start": False}),
     ("milp-rebuilt", "milp", {"rebuild": True}),
     ("sound", "sound", {}),
 )
 """(name, check, options of :func:`~studies.online_robust.make_check`): the online study's
-checks (closed form and MILP on FMU differences; the persistent MILP warm-started from the
-closed form, its default), the closed form on the hybrid linearization (FMU step + C
-sensitivity), the MILP started cold and rebuilt per check. For the paper's CSTR."""
+checks (closed form and MILP on their default linearization, the CSTR's C model; the persistent
+MILP warm-started from the closed form, its default), the closed form on the hybrid
+linearization (FMU step + C sensitivity) and on FMU central differences, the MILP started cold
+and rebuilt per check. For the paper's CSTR."""
 GENERIC_KINDS: tuple[tuple[str, str, dict[str, Any]], ...] = tuple(
     ("closed-form-casadi", "closed-form", {"linearizer": "casadi"})
     if name == "closed-form-hybrid"
     else (name, kind, opts)
     for name, kind, opts in KINDS
+    if name != "closed-form-fmu"  # the default linearization of another plant
 )
-""":data:`KINDS` for a plant other than the CSTR: no hybrid linearization (the CSTR's C
-sensitivity); the closed form on the CasADi variational equation in its place."""
+""":data:`KINDS` for a plant other than the CSTR: its closed form and MILP on FMU central
+differences (their default there), no hybrid linearization (the CSTR's C sensitivity): the
+closed form on the CasADi variational equation in its place."""
 
 
 def kinds_for(plant: ResolvedPlant | None) -> tuple[tuple[str, str, dict[str, Any]], ...]:
@@ -145,18 +150,20 @@ def main(config: TimingConfig | None = None) -> Path:
     rows: list[list[Any]] = []
     summary: dict[str, Any] = {}
     margins: dict[str, np.ndarray] = {}
+    safe: dict[str, np.ndarray] = {}  # each check's own decisions on the timed rows
     described: dict[str, Any] = {}
     bar = progress(total=len(kinds) * (cfg.samples + cfg.updates), desc=STUDY, mininterval=1.0)
     for name, kind, options in kinds:
         check = make_check(kind, Rr, plant=rp, **options)
         described[name] = _describe(check)
         check.check(xs[0], us[0])  # warm-up: imports, first solver set-up
-        one, m = [], []
+        one, m, ok = [], [], []
         for i in range(cfg.samples):
             t0 = time.perf_counter()
             v = check.check(xs[i], us[i])
             one.append(time.perf_counter() - t0)
             m.append(float(v.margin[0]))
+            ok.append(bool(v.safe[0]))
             rows.append([name, "check", i, one[-1]])
             bar.update(1)
         upd = []
@@ -168,15 +175,20 @@ def main(config: TimingConfig | None = None) -> Path:
             rows.append([name, "update", i, upd[-1]])
             bar.update(1)
         margins[name] = np.asarray(m)
+        safe[name] = np.asarray(ok)
         summary[name] = {"check": _stats(one), "update": _stats(upd)}
     bar.close()
     ref = margins["closed-form"]
     fast = kinds[2][0]  # closed-form-hybrid (CSTR) or closed-form-casadi
-    for name in (fast, "milp", "milp-cold", "milp-rebuilt"):
+    others = [k for k, _, _ in kinds if k.startswith("closed-form-")]
+    for name in (*others, "milp", "milp-cold", "milp-rebuilt"):
         diff = np.abs(margins[name] - ref)
         tol = 1e-9  # same decisions: margins on the same side of each check's tolerance
         summary[name]["max_abs_margin_diff_vs_closed_form"] = float(diff.max())
         summary[name]["decisions_differ"] = int(np.sum((margins[name] >= tol) != (ref >= tol)))
+    for name in summary:  # how often a check accepts what the sound check rejects
+        summary[name]["accepted_where_sound_rejects"] = int(np.sum(safe[name] & ~safe["sound"]))
+        summary[name]["accepted"] = int(safe[name].sum())
     med = {k: v["check"]["median"] for k, v in summary.items()}
     results = {
         "study": STUDY,

@@ -36,6 +36,7 @@ __all__ = [
     "growth_bound",
     "matmul",
     "matvec",
+    "pair_enclosures",
     "successor_enclosures",
 ]
 
@@ -207,53 +208,15 @@ def successor_enclosures(
     spec = model.spec
     grid = Grid(spec.X, tuple(config.n_cells))
     inputs = input_grid(spec.U, tuple(config.n_inputs))
-    n_x, n_u, n_w = spec.n_x, spec.n_u, spec.n_w
-    if w_box is None:
-        w_box = Box(tuple([0.0] * n_w), tuple([0.0] * n_w))
-    if w_box.dim != n_w:
-        raise SpecError(f"w_box must be {n_w}-D, got {w_box.dim}-D")
-    w_c = w_box.center
-    w_r = w_box.width / 2.0
-    u_r = input_halfwidth(spec.U, tuple(config.n_inputs)) if u_interval else np.zeros(n_u)
+    n_x = spec.n_x
+    tracker = _Tracker(model, config, grid, w_box, u_interval)
     n_in = inputs.shape[0]
     n_pairs = grid.n_cells * n_in
-    scale = spec.X.width
-    margin = config.outer_region_margin if u_interval else config.region_margin
-    reg_lo = spec.X.lo - margin * scale
-    reg_hi = spec.X.hi + margin * scale
-    pad = config.pad_abs * scale
-    infl = config.jacobian_inflation
-
     Z = np.full((n_pairs, n_x), np.nan)
     R = np.full((n_pairs, n_x), np.nan)
     t0 = time.perf_counter()
 
-    def rhs(x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-        return model.rhs(x, u, np.broadcast_to(w_c, (x.shape[0], n_w)))
-
-    def jb(lo: NDArray[np.float64], hi: NDArray[np.float64], u: NDArray[np.float64]) -> Any:
-        n = lo.shape[0]
-        J = model.jacobian_bounds(
-            lo,
-            hi,
-            u - u_r,
-            u + u_r,
-            np.broadcast_to(w_box.lo, (n, n_w)),
-            np.broadcast_to(w_box.hi, (n, n_w)),
-        )
-        with np.errstate(invalid="ignore"):
-            jlo = J.jx_lo - infl * np.abs(J.jx_lo)
-            jhi = J.jx_hi + infl * np.abs(J.jx_hi)
-            jabs = np.maximum(np.abs(jlo), np.abs(jhi))
-            ju = J.ju_abs * (1.0 + infl)
-            jw = J.jw_abs * (1.0 + infl)
-        return jlo, jhi, jabs, ju, jw
-
-    def forcing(ju: NDArray[np.float64], jw: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.einsum("pij,j->pi", ju, u_r) + np.einsum("pij,j->pi", jw, w_r)
-
     def run(pids: NDArray[np.int64], substeps: int, label: str) -> None:
-        hk = spec.dt / substeps
         starts = range(0, pids.size, config.chunk)
         if progress:
             from plantsim.progress import progress as progress_bar
@@ -261,32 +224,8 @@ def successor_enclosures(
             starts = progress_bar(starts, desc=label, unit="chunk", leave=False)
         for start in starts:
             pid = pids[start : start + config.chunk]
-            cell = pid // n_in
-            u = inputs[pid % n_in]
-            z = grid.centres(cell)
-            r = np.broadcast_to(grid.cell_width / 2.0 * (1.0 + 1e-12), z.shape).copy()
-            f0 = rhs(z, u)
-            if not np.all(np.isfinite(f0)):
-                bad = int(np.flatnonzero(~np.all(np.isfinite(f0), axis=1))[0])
-                raise ModelEvaluationError(
-                    f"the model's right-hand side is not finite at x = {z[bad].tolist()}, "
-                    f"u = {u[bad].tolist()}, w = {w_c.tolist()} (inside X): fix the model"
-                )
-            alive = np.arange(pid.size)  # local indices of pairs still tracked
-            for _ in range(substeps):
-                if alive.size == 0:
-                    break
-                with np.errstate(all="ignore"):
-                    ok, z, r, f0 = _substep(
-                        z, r, f0, u[alive], hk, rhs, jb, forcing, config, pad, scale
-                    )
-                    ok &= np.all((z - r >= reg_lo) & (z + r <= reg_hi), axis=1)
-                alive = alive[ok]
-                z, r, f0 = z[ok], r[ok], f0[ok]
-            if alive.size:
-                good = np.all(np.isfinite(z) & np.isfinite(r), axis=1)
-                Z[pid[alive[good]]] = z[good]
-                R[pid[alive[good]]] = r[good]
+            z, r = tracker.track(pid // n_in, inputs[pid % n_in], substeps)
+            Z[pid], R[pid] = z, r
 
     run(np.arange(n_pairs), config.substeps, desc)
     for factor in config.refine if u_interval else ():
@@ -301,10 +240,140 @@ def successor_enclosures(
         z=Z.reshape(grid.n_cells, n_in, n_x),
         r=R.reshape(grid.n_cells, n_in, n_x),
         valid=valid.reshape(grid.n_cells, n_in),
-        w_box=w_box,
-        u_halfwidth=u_r,
+        w_box=tracker.w_box,
+        u_halfwidth=tracker.u_r,
         seconds=time.perf_counter() - t0,
     )
+
+
+def pair_enclosures(
+    model: EnclosureModel,
+    config: CISConfig,
+    cells: NDArray[np.int64],
+    u: NDArray[np.float64],
+    *,
+    w_box: Box | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Successor boxes of chosen (cell, input) pairs: the inner pass of
+    :func:`successor_enclosures` for these pairs only (same substeps, pads and rejections).
+
+    A pair's box is as sound as the full pass's; it can differ from it by round-off only in the
+    Taylor remainder, which is bounded per chunk (the largest norm among the chunk's pairs).
+
+    Args:
+        model: the plant model.
+        config: grid and margins (``n_inputs`` is not used: the inputs are given).
+        cells: flat cell ids of the grid of ``model.spec.X`` with ``config.n_cells``, ``(k,)``.
+        u: one input per pair, shape ``(k, n_u)``.
+        w_box: disturbances to cover; ``{0}`` if None.
+
+    Returns:
+        ``(z, r, valid)``: centres and radii ``(k, n_x)`` (NaN where rejected) and the mask of
+        accepted pairs ``(k,)``.
+
+    Raises:
+        ModelEvaluationError: the model's right-hand side is not finite at a cell centre.
+    """
+    spec = model.spec
+    grid = Grid(spec.X, tuple(config.n_cells))
+    tracker = _Tracker(model, config, grid, w_box, False)
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1)
+    u = np.asarray(u, dtype=np.float64).reshape(cells.size, spec.n_u)
+    Z = np.full((cells.size, spec.n_x), np.nan)
+    R = np.full((cells.size, spec.n_x), np.nan)
+    for start in range(0, cells.size, config.chunk):
+        sl = slice(start, start + config.chunk)
+        Z[sl], R[sl] = tracker.track(cells[sl], u[sl], config.substeps)
+    valid = np.all(np.isfinite(Z) & np.isfinite(R), axis=1)
+    return Z, R, valid
+
+
+class _Tracker:
+    """The enclosure of one chunk of pairs over ``dt`` (what the passes share)."""
+
+    def __init__(
+        self,
+        model: EnclosureModel,
+        config: CISConfig,
+        grid: Grid,
+        w_box: Box | None,
+        u_interval: bool,
+    ) -> None:
+        spec = model.spec
+        n_u, n_w = spec.n_u, spec.n_w
+        if w_box is None:
+            w_box = Box(tuple([0.0] * n_w), tuple([0.0] * n_w))
+        if w_box.dim != n_w:
+            raise SpecError(f"w_box must be {n_w}-D, got {w_box.dim}-D")
+        self.model, self.config, self.grid, self.spec = model, config, grid, spec
+        self.w_box = w_box
+        self.w_c = w_box.center
+        self.w_r = w_box.width / 2.0
+        self.u_r = input_halfwidth(spec.U, tuple(config.n_inputs)) if u_interval else np.zeros(n_u)
+        self.scale = spec.X.width
+        margin = config.outer_region_margin if u_interval else config.region_margin
+        self.reg_lo = spec.X.lo - margin * self.scale
+        self.reg_hi = spec.X.hi + margin * self.scale
+        self.pad = config.pad_abs * self.scale
+
+    def rhs(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.model.rhs(x, u, np.broadcast_to(self.w_c, (x.shape[0], self.spec.n_w)))
+
+    def jb(self, lo: NDArray[np.float64], hi: NDArray[np.float64], u: NDArray[np.float64]) -> Any:
+        n, n_w, u_r, infl = lo.shape[0], self.spec.n_w, self.u_r, self.config.jacobian_inflation
+        J = self.model.jacobian_bounds(
+            lo,
+            hi,
+            u - u_r,
+            u + u_r,
+            np.broadcast_to(self.w_box.lo, (n, n_w)),
+            np.broadcast_to(self.w_box.hi, (n, n_w)),
+        )
+        with np.errstate(invalid="ignore"):
+            jlo = J.jx_lo - infl * np.abs(J.jx_lo)
+            jhi = J.jx_hi + infl * np.abs(J.jx_hi)
+            jabs = np.maximum(np.abs(jlo), np.abs(jhi))
+            ju = J.ju_abs * (1.0 + infl)
+            jw = J.jw_abs * (1.0 + infl)
+        return jlo, jhi, jabs, ju, jw
+
+    def forcing(self, ju: NDArray[np.float64], jw: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.einsum("pij,j->pi", ju, self.u_r) + np.einsum("pij,j->pi", jw, self.w_r)
+
+    def track(
+        self, cell: NDArray[np.int64], u: NDArray[np.float64], substeps: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(z, r)`` after ``dt`` for the pairs ``(cell[i], u[i])``; NaN rows where rejected."""
+        grid, config = self.grid, self.config
+        hk = self.spec.dt / substeps
+        Z = np.full((cell.size, self.spec.n_x), np.nan)
+        R = np.full((cell.size, self.spec.n_x), np.nan)
+        z = grid.centres(cell)
+        r = np.broadcast_to(grid.cell_width / 2.0 * (1.0 + 1e-12), z.shape).copy()
+        f0 = self.rhs(z, u)
+        if not np.all(np.isfinite(f0)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(f0), axis=1))[0])
+            raise ModelEvaluationError(
+                f"the model's right-hand side is not finite at x = {z[bad].tolist()}, "
+                f"u = {u[bad].tolist()}, w = {self.w_c.tolist()} (inside X): fix the model"
+            )
+        alive = np.arange(cell.size)  # local indices of pairs still tracked
+        for _ in range(substeps):
+            if alive.size == 0:
+                break
+            with np.errstate(all="ignore"):
+                ok, z, r, f0 = _substep(
+                    z, r, f0, u[alive], hk, self.rhs, self.jb, self.forcing, config, self.pad,
+                    self.scale,
+                )  # fmt: skip
+                ok &= np.all((z - r >= self.reg_lo) & (z + r <= self.reg_hi), axis=1)
+            alive = alive[ok]
+            z, r, f0 = z[ok], r[ok], f0[ok]
+        if alive.size:
+            good = np.all(np.isfinite(z) & np.isfinite(r), axis=1)
+            Z[alive[good]] = z[good]
+            R[alive[good]] = r[good]
+        return Z, R
 
 
 def _substep(

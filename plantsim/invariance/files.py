@@ -2,7 +2,9 @@
 
 :func:`model_hash` (spec, model, robustness) decides whether a file belongs to a plant;
 :func:`config_hash` adds the computation settings. Loading checks the file's own hash, the
-``.npz`` checksum and, if asked, the plant it was computed for.
+``.npz`` checksum and, if asked, the plant it was computed for, and then re-runs the set's
+certificate from what the file holds (:mod:`plantsim.invariance.verify`): the hashes show only
+that a file is what its writer wrote, and anyone can recompute them.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ from plantsim.invariance.backup import BackupTable
 from plantsim.invariance.certificate import Certificate, certify
 from plantsim.invariance.enclosures import Enclosures
 from plantsim.invariance.grid import Grid
-from plantsim.invariance.models import CSTREnclosureModel
+from plantsim.invariance.models import CSTREnclosureModel, EnclosureModel
 from plantsim.invariance.settings import CISConfig, FitConfig
+from plantsim.invariance.verify import Verification, content_key, verify_invariant_set
 from plantsim.io import (
     CorruptFileError,
     MissingFileError,
@@ -89,6 +92,8 @@ class InvariantSet:
         model: identity of the model (name and parameters).
         metadata: settings, statistics and timings (JSON-ready).
         enclosures: the successor enclosures (in memory only; None after loading).
+        verification: the re-run certificate of a loaded set (None for a computed one or a set
+            loaded with ``verify=False``).
     """
 
     polytope: Polytope
@@ -100,6 +105,7 @@ class InvariantSet:
     model: dict[str, Any]
     metadata: dict[str, Any]
     enclosures: Enclosures | None = None
+    verification: Verification | None = None
 
     @property
     def grid(self) -> Grid:
@@ -203,17 +209,31 @@ def load_invariant_set(
     expected_spec: PlantSpec | None = None,
     expected_model: dict[str, Any] | None = None,
     robust: bool | None = None,
+    verify: bool = True,
+    model: EnclosureModel | None = None,
 ) -> InvariantSet:
     """Load a set written by :meth:`InvariantSet.save` and check it.
 
     A relative ``path`` is looked for in the current folder, then in the project (see
-    :func:`plantsim.io.resolve_input`).
+    :func:`plantsim.io.resolve_input`). After the hashes and the expected plant, the set's
+    certificate is re-run (:func:`~plantsim.invariance.verify.verify_invariant_set`: ``R`` in
+    ``X``, the table covers the cells meeting ``R``, each cell's table input in ``U`` with its
+    recomputed successor enclosure in ``R``), once per process for the same content.
+
+    Args:
+        path: the set's JSON file.
+        expected_spec, expected_model, robust: what the set must have been computed for.
+        verify: re-run the certificate (``False`` only for tools that inspect a file, never for
+            a set that is used).
+        model: the set model to re-verify with (default: rebuilt from the file's model identity).
 
     Raises:
         MissingFileError: the JSON or its ``.npz`` is missing (a ``FileNotFoundError``; the
             message names the absolute paths tried).
         CorruptFileError: unparsable, truncated, or edited (hash or checksum mismatch).
         SetMismatchError: the set is for another spec/model/robustness than expected.
+        SetCertificateError: the re-run certificate fails (a ``CorruptFileError``; the message
+            names the facet or the cell, its index and margin).
     """
     path = resolve_input(path, what="set file")
     doc = read_json(path)
@@ -271,7 +291,7 @@ def load_invariant_set(
         grid, inputs, arrays["backup_cells"].astype(np.int64), safe, arrays["backup_best"]
     )
     outer = arrays["outer"] if arrays["outer"].size else None
-    return InvariantSet(
+    inv = InvariantSet(
         polytope=polytope,
         backup=backup,
         inner=arrays["inner"].astype(bool),
@@ -281,6 +301,13 @@ def load_invariant_set(
         model=doc["model"],
         metadata=doc["metadata"],
     )
+    if verify:
+        ident = model.to_dict() if model is not None else doc["model"]
+        try:
+            inv.verification = verify_invariant_set(inv, model, key=content_key(doc, data, ident))
+        except CorruptFileError as e:
+            raise type(e)(f"{path}: {e}") from e
+    return inv
 
 
 def load_set(

@@ -11,14 +11,15 @@ import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from controllers.base import Controller
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO, PPOConfig, _NumpyActor
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISEnv, CISVecEnv, EnvConfig, scale_action, scale_state
 from plantsim.io import CorruptFileError
-from plantsim.spec import PlantSpec
+from plantsim.spec import PlantSpec, SpecError
 from tests.standins import LinearBatch, LinearPlant, band_polytope
 
+U_LO, U_HI = CSTR_SPEC.U.lo, CSTR_SPEC.U.hi
 TINY = PPOConfig(episodes=8, episode_steps=20, n_envs=2, batch_size=20, n_epochs=2, seed=3)
 ENV = EnvConfig(episode_steps=20)
 
@@ -145,6 +146,81 @@ def test_online_update_from_a_handful_of_tuples() -> None:
     assert agent.act_batch(x[:1])[0, 0] < mode_before[0, 0]  # the mode moved away from it
     # and an agent without a training env (e.g. loaded) can be updated the same way
     CISPPO(None, CSTR_SPEC, TINY).update(x, np.repeat(u_bad, 4, axis=0), np.full(4, -1e3), x)
+
+
+def _states(n: int, seed: int) -> np.ndarray:
+    """States across X and far beyond it (tanh saturated, inputs clipped)."""
+    rng = np.random.default_rng(seed)
+    return CSTR_SPEC.X.lo + CSTR_SPEC.X.width * rng.uniform(-3.0, 4.0, (n, CSTR_SPEC.n_x))
+
+
+def test_fast_act_equals_its_numpy_reference_bit_for_bit() -> None:
+    # act (Python floats, struct's float32 rounding, np.dot, in-place bias and tanh) against the
+    # plain numpy arrays of act_reference, on many states
+    agent = _agent()
+    agent.train(4)
+    with th.no_grad():  # SB3 starts the mean near 0: make it reach the clip somewhere
+        agent.model.policy.action_net.weight.mul_(100.0)
+    actor = agent._actor()
+    X = _states(20_000, 0)
+    fast = np.stack([agent.act(x) for x in X])
+    ref = np.stack([actor.act_reference(x) for x in X])
+    assert fast.tobytes() == ref.tobytes()
+    assert 0.0 < np.mean((fast == U_LO) | (fast == U_HI)) < 1.0  # clipped and not clipped
+    inside = band_polytope().sample(np.random.default_rng(1), 500)
+    torch_u = agent.act_batch(inside)  # float32 torch: equal to float32 round-off
+    assert np.max(np.abs(np.stack([agent.act(x) for x in inside]) - torch_u)) < 1e-3
+    # an observation beyond float32's range is inf in both (numpy's cast, as SB3's)
+    with np.errstate(over="ignore"):
+        for x in ([1e300, 350.0], [0.5, -1e300]):
+            a, b = agent.act(np.array(x)), actor.act_reference(np.array(x))
+            assert a.tobytes() == b.tobytes() and np.isfinite(a).all()
+        assert np.isnan(agent.act(np.array([np.nan, 350.0]))).all()
+    assert agent.act([0.5, 350.0]).tobytes() == agent.act(np.array([0.5, 350.0])).tobytes()
+    with pytest.raises(SpecError, match=r"shape \(2,\)"):
+        agent.act([0.5, 350.0, 1.0])
+    assert agent._actor() is actor  # nothing changed: the same snapshot
+
+
+def test_fast_act_follows_every_change_of_the_policy_parameters() -> None:
+    # the snapshot is retaken whenever a parameter changes — by an update, by load_state_dict
+    # or in place from outside — and the next action is the slow path's on the new weights
+    agent, other = _agent(), _agent(replace(TINY, seed=4))
+    X = _states(40, 2)
+
+    def fast() -> np.ndarray:
+        return np.stack([agent.act(x) for x in X])
+
+    def slow() -> np.ndarray:  # a snapshot of the policy as it is now
+        actor = _NumpyActor(agent.model.policy, CSTR_SPEC)
+        return np.stack([actor.act_reference(x) for x in X])
+
+    first = fast()
+    assert first.tobytes() == slow().tobytes()
+    x0 = np.tile(X[0], (10, 1))
+    u = agent.sample(X[0], 10, np.random.default_rng(2))
+    r = np.where(u[:, 0] > first[0, 0], 10_000.0, -1_000.0)
+    agent.online_update(x0, u, r, x0, learning_rate=1e-2, n_epochs=5)  # the supervisor's
+    updated = fast()
+    assert not np.array_equal(updated, first) and updated.tobytes() == slow().tobytes()
+    agent.update(x0, u, r, x0, n_epochs=2)
+    assert fast().tobytes() == slow().tobytes()
+    agent.model.policy.load_state_dict(other.model.policy.state_dict())
+    loaded = fast()
+    assert loaded.tobytes() == np.stack([other.act(x) for x in X]).tobytes() == slow().tobytes()
+    with th.no_grad():
+        agent.model.policy.mlp_extractor.policy_net[0].weight.mul_(1.5)
+    moved = fast()
+    assert not np.array_equal(moved, loaded) and moved.tobytes() == slow().tobytes()
+    s0 = agent.sample(X[0], 5, np.random.default_rng(0))
+    with th.no_grad():
+        agent.model.policy.log_std.add_(1.0)  # the std only: the mode stays, the draws move
+    assert fast().tobytes() == moved.tobytes()
+    assert not np.array_equal(agent.sample(X[0], 5, np.random.default_rng(0)), s0)
+    agent.train(2)
+    assert fast().tobytes() == slow().tobytes()
+    agent.model.policy = other.model.policy  # another policy object altogether
+    assert fast().tobytes() == np.stack([other.act(x) for x in X]).tobytes()
 
 
 def test_env_size_mismatch_fails_fast() -> None:

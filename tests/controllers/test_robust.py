@@ -24,6 +24,7 @@ from controllers.robust import (
     FMULinearizer,
     HybridLinearizer,
     MILPCheck,
+    ModelLinearizer,
     SoundCheck,
     affine_worst_case,
 )
@@ -373,6 +374,40 @@ def test_closed_form_fused_one_row_path_equals_linearize_then_solve(
         assert abs(v.margin[0] - batch.margin[i]) < 1e-12 and v.safe[0] == batch.safe[i]
         np.testing.assert_array_equal(v.w_worst[0], batch.w_worst[i])
         np.testing.assert_allclose(v.x_pred[0], batch.x_pred[i], rtol=0, atol=1e-12)
+
+
+@needs_c
+def test_model_linearizer_is_the_plant_step_to_1e_8_and_its_fused_path_is_the_same(
+    region: Polytope, cases
+) -> None:
+    """The closed form's fast path: state and sensitivity from the C model, no FMU call."""
+    X, U = cases
+    own = ModelLinearizer(CSTR_SPEC)
+    a = own.linearize(X, U)
+    hyb = HybridLinearizer(cstr_plant()).linearize(X, U)
+    width = CSTR_SPEC.X.width
+    # the centre against the plant's own step (a thousandth of the closed form's tolerance)
+    assert np.max(np.abs(a.x_nom - hyb.x_nom) / width) < 1e-8
+    np.testing.assert_array_equal(a.S, hyb.S)  # the same C sensitivity, bit for bit
+    check = ClosedFormCheck(own, region)
+    assert check._own and check.tolerance == 1e-9
+    batch = check.worst_case(a)
+    assert 0 < batch.safe.sum() < len(X)  # both verdicts occur
+    for i in range(0, len(X), 3):
+        v = check.check(X[i], U[i])  # the supervisor's call: one C call
+        assert abs(v.margin[0] - batch.margin[i]) < 1e-12 and v.safe[0] == batch.safe[i]
+        np.testing.assert_array_equal(v.w_worst[0], batch.w_worst[i])
+        np.testing.assert_allclose(v.x_pred[0], batch.x_pred[i], rtol=0, atol=1e-12)
+    d = own.describe()
+    json.dumps(d)
+    assert d["kind"] == "model_dp5_state_and_sensitivity" and d["substeps"] == 10
+    with pytest.raises(SpecError, match="substeps must be a positive integer, got 0"):
+        ModelLinearizer(CSTR_SPEC, substeps=0)
+    with pytest.raises(SpecError, match="ModelLinearizer needs the CSTR's shapes"):
+        one_w = dataclasses.replace(
+            CSTR_SPEC, W=Box((-1.0,), (1.0,)), disturbance_names=("cAf",), disturbance_units=("",)
+        )
+        ModelLinearizer(one_w)
 
 
 @needs_c

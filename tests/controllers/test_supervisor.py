@@ -7,13 +7,20 @@ independently of the supervisor's own bookkeeping.
 from __future__ import annotations
 
 import warnings
+from dataclasses import FrozenInstanceError
 
 import numpy as np
 import pytest
 
 from controllers.lqr import LQRController
 from controllers.ppo import CISPPO, PPOConfig
-from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, scaled_margin
+from controllers.safety import (
+    CasadiPredictor,
+    FMUModel,
+    NominalCheck,
+    as_batch,
+    scaled_margin,
+)
 from controllers.supervisor import SafetySupervisor, SupervisorConfig, decision_columns
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
@@ -295,7 +302,8 @@ def test_fast_actor_matches_torch_and_sampling_is_seeded(cis) -> None:
 
 
 def test_fmu_model_stepping_on_equals_a_fresh_reset(cis) -> None:
-    model, fresh = FMUModel(cstr_plant()), cstr_plant()
+    # the trajectory may leave X: the reference instance must accept such resets as the model's
+    model, fresh = FMUModel(cstr_plant()), cstr_plant(allow_outside=True)
     rng = np.random.default_rng(3)
     x = cis.polytope.sample(rng, 1)[0]
     for _ in range(30):  # a trajectory: each prediction starts where the last one ended
@@ -304,6 +312,76 @@ def test_fmu_model_stepping_on_equals_a_fresh_reset(cis) -> None:
         fresh.reset(x)
         assert np.array_equal(pred, fresh.step(u))
         x = pred
+
+
+def test_one_pair_fast_paths_equal_the_general_ones(cis) -> None:
+    # the safe step's shortcuts for one (x, u) — as_batch's views, FMUModel.predict for one row,
+    # the margin's reduction, the Verdict built without its __init__ — change no value
+    check = NominalCheck(FMUModel(cstr_plant()), cis.polytope)
+    fresh, f = cstr_plant(allow_outside=True), check._facets
+    rng = np.random.default_rng(5)
+    X = cis.polytope.sample(rng, 100)
+    U = rng.uniform(U_LO, U_HI, (100, 1))
+    for x, u in zip(X, U, strict=True):
+        v = check.check(x, u)
+        fresh.reset(x)
+        assert np.array_equal(v.x_pred, fresh.step(u)[None])
+        margin = np.min(f.b - v.x_pred @ f.A.T, axis=-1)  # the margin as first written
+        assert v.margin.tobytes() == margin.tobytes()
+        assert v.safe.tolist() == [margin[0] >= check.tolerance]
+        assert v.w_worst.shape == (1, CSTR_SPEC.n_w) and not v.w_worst.any()
+        listed = check.check(x.tolist(), u.tolist())  # the general path
+        for name in ("safe", "x_pred", "margin", "w_worst"):
+            assert getattr(listed, name).tobytes() == getattr(v, name).tobytes()
+        assert v.x_pred.shape == (1, 2) and v.margin.shape == (1,) and v.safe.shape == (1,)
+    with pytest.raises(FrozenInstanceError):
+        v.safe = np.array([False])
+    # the batch path's rows are the same predictions
+    assert np.array_equal(check.check(X[:5], U[:5]).x_pred, check.model.predict(X[:5], U[:5]))
+    xa, ua = as_batch(CSTR_SPEC, X[0], U[0])
+    assert xa.shape == (1, 2) and ua.shape == (1, 1) and np.shares_memory(xa, X[0])
+    huge = np.array([1e308, 1e308])  # finite, but its sum overflows: the exact test decides
+    assert np.array_equal(as_batch(CSTR_SPEC, huge, U[0])[0], huge[None])
+    for bad_x, bad_u in (
+        ([np.nan, 350.0], [300.0]),
+        ([np.inf, 350.0], [-np.inf]),  # inf - inf: NaN
+        ([0.5, 350.0], [np.inf]),
+    ):
+        with pytest.raises(SpecError, match="finite"):
+            check.check(np.array(bad_x), np.array(bad_u))
+    with pytest.raises(SpecError, match="shape"):
+        check.check(np.array([0.5, 350.0, 1.0]), np.array([300.0]))
+    assert as_batch(CSTR_SPEC, X[0].astype(np.float32), U[0])[0].dtype == np.float64
+
+
+def test_the_safe_step_equals_its_reference_computation(cis) -> None:
+    # each safe step of a closed loop, recomputed without any fast path: the agent's action by
+    # the numpy reference, the prediction by a fresh FMU reset and step, the margin as written
+    # first, the verdict by the tolerance
+    agent = CISPPO(None, CSTR_SPEC, PPOConfig(seed=2))
+    check = NominalCheck(FMUModel(cstr_plant()), cis.polytope)
+    sup = SafetySupervisor(check, agent, cis, SupervisorConfig(max_itr=0))
+    plant, fresh, f = cstr_plant(), cstr_plant(allow_outside=True), check._facets
+    counted = {"agent": 0, "other": 0}
+    for x0 in cis.polytope.sample(np.random.default_rng(6), 8):
+        x = plant.reset(x0)
+        for _ in range(15):
+            d = sup.decide(x)
+            u = agent._actor().act_reference(x)
+            assert d.u_proposed.tobytes() == u.tobytes()
+            fresh.reset(x)
+            pred = fresh.step(u)
+            margin = float(np.min(f.b - pred[None] @ f.A.T, axis=-1)[0])
+            if d.source == "agent":
+                assert d.u_applied.tobytes() == u.tobytes()
+                assert d.x_pred.tobytes() == pred.tobytes() and d.margin == margin
+                assert margin >= check.tolerance
+                counted["agent"] += 1
+            else:
+                assert margin < check.tolerance
+                counted["other"] += 1
+            x = plant.step(d.u_applied)
+    assert counted["agent"] > 50  # mostly safe steps: the path the shortcuts are for
 
 
 def test_anchor_memories_reservoir_is_uniform_and_recent_keeps_the_last() -> None:

@@ -284,7 +284,9 @@ def test_wrong_initial_parameters_are_caught_by_the_read_back(py_fmu: Path) -> N
     data["initial_parameters"] = {"cA": "cB0", "cB": "cA0"}  # swapped
     with pytest.raises(FMUError, match=r"not the x0.*cB0 = 3\.5 -> cA = 1\.22"):
         _quiet(FMUPlant, py_fmu, SPEC, binding=data, x0=[3.5, 1.22])
-    batch = _quiet(FMUPlantBatch, py_fmu, 3, SPEC, binding=data, x0=[2.0, 2.0])
+    # x0 = (2, 2) reads the same either way round: the swap shows on the next reset (outside
+    # X, which this test of the binding does not care about)
+    batch = _quiet(FMUPlantBatch, py_fmu, 3, SPEC, binding=data, x0=[2.0, 2.0], allow_outside=True)
     with pytest.raises(FMUError, match="not the x0"):
         batch.reset(np.array([[3.5, 1.22]]), index=[1])
     assert batch._broken.tolist() == [False, True, False]

@@ -248,10 +248,10 @@ def test_step_with_a_mis_shaped_disturbance_is_a_shape_error() -> None:
 def test_plant_reset_outside_its_declared_range_names_the_value() -> None:
     # outside X is allowed for the plant itself (a real run can leave X, and the supervisor's
     # model instance is reset wherever the plant is); a physically impossible state is not
-    plant = cstr_plant()
+    plant = cstr_plant(allow_outside=True)  # outside X only when asked for (plantsim.plant)
     assert plant.reset([0.5, 356.0]).tolist() == [0.5, 356.0]
     with pytest.raises(FMUError, match=r"cA = -1 is outside its declared range \[0, 100\]"):
         plant.reset([-1.0, 350.0])
-    batch = cstr_batch(2)
+    batch = cstr_batch(2, allow_outside=True)
     with pytest.raises(FMUError, match=r"T = 5000 is outside its declared range \[1, 2000\]"):
         batch.reset([[0.5, 350.0], [0.5, 5000.0]])

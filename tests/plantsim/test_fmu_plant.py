@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from plantsim.fmu_plant import (
     cstr_parameters,
     cstr_plant,
 )
-from plantsim.plant import BatchPlant, Plant
+from plantsim.plant import BOUND_TOL, BatchPlant, OutsideBoxError, Plant
 from plantsim.spec import SpecError
 
 SCALE = np.array([1.0, 10.0])  # state ranges of X: cA 0..1 mol/L, T 345..355 K
@@ -133,11 +134,13 @@ def _histories(n: int) -> tuple[np.ndarray, np.ndarray]:
 def test_batch_reset_equals_resetting_each_instance(params: CSTRParameters | None) -> None:
     """The C reset of many instances gives what FMUPlant.reset (ctypes, one instance) gives."""
     n = 6
+    # the histories leave X: these plants are made for states outside it
     if params is None:  # no parameters at all: the FMU's own defaults, nothing re-applied
-        batch = FMUPlantBatch(cstr_fmu_path(), n, CSTR_SPEC)
-        single = FMUPlant(cstr_fmu_path(), CSTR_SPEC)
+        batch = FMUPlantBatch(cstr_fmu_path(), n, CSTR_SPEC, allow_outside=True)
+        single = FMUPlant(cstr_fmu_path(), CSTR_SPEC, allow_outside=True)
     else:
-        batch, single = cstr_batch(n, params), cstr_plant(params)
+        batch = cstr_batch(n, params, allow_outside=True)
+        single = cstr_plant(params, allow_outside=True)
     x, u = _histories(n)
     batch.reset(x)
     for _ in range(3):  # some history, which a reset must wipe out
@@ -175,11 +178,16 @@ def test_batch_reset_rejects_bad_states_as_resetting_one_by_one() -> None:
     assert batch.t.tolist() == pytest.approx([0.0, 0.1, 0.1, 0.1])
     batch.step(np.full((4, 1), 300.0))  # nothing was left broken
     before = batch.states
-    # a state the FMU rejects: the same FMUError; that instance must be reset before stepping
+    # a state outside X: refused before any instance is reset, naming the instance
+    bad = np.array([[0.65, 348.0], [-0.5, 350.0], [0.6, 349.0]])
+    with pytest.raises(OutsideBoxError, match=r"instance 1: state cA = -0.5 \(index 0\)"):
+        batch.reset(bad, index=[3, 1, 2])
+    assert np.array_equal(batch.states, before)
+    # allowed outside, a state the FMU rejects: the same FMUError; that instance must be reset
     with pytest.raises(FMUError) as e:
-        batch.reset(np.array([[0.65, 348.0], [-0.5, 350.0], [0.6, 349.0]]), index=[3, 1, 2])
+        batch.reset(bad, index=[3, 1, 2], allow_outside=True)
     with pytest.raises(FMUError) as want:
-        cstr_plant().reset([-0.5, 350.0])
+        cstr_plant().reset([-0.5, 350.0], allow_outside=True)
     assert str(e.value) == str(want.value)
     assert "cA = -0.5 is outside its declared range" in str(e.value)
     assert batch.states[3].tolist() == [0.65, 348.0]
@@ -259,29 +267,43 @@ def test_simulate_fmu_agrees_with_fast_path() -> None:
 
 
 @pytest.mark.parametrize(
-    ("u", "message"),
+    ("u", "error", "message"),
     [
-        ([float("nan")], "Tc = nan is not finite"),
-        ([float("inf")], "Tc = inf is not finite"),
-        ([400.0], r"Tc = 400 is outside its declared range \[285, 315\]"),
+        ([float("nan")], SpecError, "input Tc = nan is not finite"),
+        ([float("inf")], SpecError, "input Tc = inf is not finite"),
+        (["hot"], SpecError, r"input must be numbers for \('Tc',\), got \['hot'\]"),
+        ([[300.0]], SpecError, r"step needs u of shape \(1,\).*u and w must be vectors"),
+        ([400.0], OutsideBoxError, r"input Tc = 400.0 \(index 0\) is above its upper bound 315.0"),
     ],
 )
-def test_bad_input_is_a_clear_error_and_needs_reset(u: list[float], message: str) -> None:
+def test_bad_input_is_refused_before_the_fmu(u: list[Any], error: type, message: str) -> None:
     plant = cstr_plant(x0=[0.5, 350.0])
-    with pytest.raises(FMUError, match=message):
+    with pytest.raises(error, match=message):
         plant.step(u)
+    assert np.isfinite(plant.step([300.0])).all()  # nothing was broken
+
+
+def test_input_outside_u_when_allowed_reaches_the_fmu_which_refuses_it() -> None:
+    plant = cstr_plant(x0=[0.5, 350.0])
+    with pytest.raises(FMUError, match=r"Tc = 400 is outside its declared range \[285, 315\]"):
+        plant.step([400.0], allow_outside=True)
     plant.reset([0.5, 350.0])
     assert np.isfinite(plant.step([300.0])).all()
 
 
 def test_bad_disturbance_and_state() -> None:
     plant = cstr_plant()
-    with pytest.raises(FMUError, match="cAf = nan"):
+    with pytest.raises(SpecError, match="disturbance cAf = nan is not finite"):
         plant.step([300.0], [float("nan"), 0.0])
     with pytest.raises(SpecError, match="state T = nan is not finite"):
         plant.reset([0.5, float("nan")])
-    with pytest.raises(FMUError, match=r"cA = -0.5 is outside"):
+    with pytest.raises(SpecError, match=r"state must be numbers for \('cA', 'T'\), got \['a', 1\]"):
+        plant.reset(["a", 1])
+    with pytest.raises(OutsideBoxError, match=r"state cA = -0.5 \(index 0\) is below its lower"):
         plant.reset([-0.5, 350.0])
+    assert np.isfinite(plant.step([300.0])).all()  # a refused reset changes nothing
+    with pytest.raises(FMUError, match=r"cA = -0.5 is outside"):
+        plant.reset([-0.5, 350.0], allow_outside=True)
     with pytest.raises(FMUError, match="call reset"):
         plant.step([300.0])
     with pytest.raises(SpecError, match=r"shape \(2,\)"):
@@ -291,8 +313,14 @@ def test_bad_disturbance_and_state() -> None:
 def test_batch_error_names_the_instance() -> None:
     batch = cstr_batch(3)
     u = np.array([[300.0], [float("nan")], [300.0]])
-    with pytest.raises(FMUError, match=r"instance 1: .*Tc = nan"):
+    with pytest.raises(SpecError, match=r"instance 1: input Tc = nan is not finite"):
+        batch.step(u)  # refused before any instance steps
+    assert batch.t.tolist() == pytest.approx([0.0, 0.0, 0.0])
+    u = np.array([[300.0], [400.0], [300.0]])
+    with pytest.raises(OutsideBoxError, match=r"instance 1: input Tc = 400.0 \(index 0\)"):
         batch.step(u)
+    with pytest.raises(FMUError, match=r"instance 1: .*Tc = 400 is outside its declared range"):
+        batch.step(u, allow_outside=True)
     # the other instances went on stepping; the failing one waits for its reset
     assert batch.t.tolist() == pytest.approx([0.1, 0.0, 0.1])
     with pytest.raises(FMUError, match=r"instances \[1\]"):
@@ -305,10 +333,10 @@ def test_batch_error_names_the_instance() -> None:
 def test_error_messages_reach_their_plant_with_other_fmus_loaded() -> None:
     # FMPy's logger proxy holds one logger per process: a plant made later, or freed, must not
     # take the messages of an earlier one (or leave it a dangling logger)
-    first = cstr_batch(2)
+    first = cstr_batch(2, allow_outside=True)  # outside values reach the FMU, which refuses
     later = cstr_plant()
-    with pytest.raises(FMUError, match=r"instance 1: .*Tc = nan is not finite"):
-        first.step(np.array([[300.0], [float("nan")]]))
+    with pytest.raises(FMUError, match=r"instance 1: .*Tc = 400 is outside its declared range"):
+        first.step(np.array([[300.0], [400.0]]))
     with pytest.raises(FMUError, match=r"cA = -0.5 is outside its declared range"):
         first.reset(np.array([[-0.5, 350.0]]), index=[0])
     del later
@@ -316,7 +344,7 @@ def test_error_messages_reach_their_plant_with_other_fmus_loaded() -> None:
 
     gc.collect()
     with pytest.raises(FMUError, match=r"T = 0.5 is outside its declared range"):
-        cstr_plant().reset([0.5, 0.5])
+        cstr_plant(allow_outside=True).reset([0.5, 0.5])
     with pytest.raises(FMUError, match=r"cA = 200 is outside its declared range"):
         first.reset(np.array([[200.0, 350.0]]), index=[1])
 
@@ -460,3 +488,64 @@ def test_serialized_fmu_state_round_trips() -> None:
 
     with pytest.raises(FMICallException, match="fmi2DeSerializeFMUstate"):
         slave.deSerializeFMUstate(bytes(blob[:-3]))  # a truncated blob is refused
+
+
+def test_outside_values_are_refused_unless_allowed_by_the_plant_or_the_call() -> None:
+    plant = cstr_plant(x0=[0.5, 350.0])
+    with pytest.raises(
+        OutsideBoxError, match=r"state T = 356.0 \(index 1\) is above its upper bound 355.0 in X"
+    ):
+        plant.reset([0.5, 356.0])
+    with pytest.raises(
+        OutsideBoxError,
+        match=r"disturbance Tf = -2.5 \(index 1\) is below its lower bound -2.0 in W",
+    ):
+        plant.step([300.0], [0.0, -2.5])
+    assert plant.t == 0.0  # nothing stepped
+    assert plant.reset([0.5, 356.0], allow_outside=True).tolist() == [0.5, 356.0]
+    outside = plant.step([300.0], [0.0, -2.5], allow_outside=True)
+    plant.allow_outside = True  # the plant's own setting: the same numbers
+    plant.reset([0.5, 356.0])
+    assert np.array_equal(plant.step([300.0], [0.0, -2.5]), outside)
+    with pytest.raises(OutsideBoxError):  # a call can be strict on a lenient plant
+        plant.step([300.0], [0.0, -2.5], allow_outside=False)
+    with pytest.raises(SpecError, match="allow_outside must be True or False, got 'yes'"):
+        plant.allow_outside = "yes"  # type: ignore[assignment]
+    lenient = cstr_batch(2, allow_outside=True)
+    x0 = np.array([[0.5, 350.0], [1.2, 340.0]])
+    assert np.array_equal(lenient.reset(x0), x0)
+    strict = cstr_batch(2)
+    with pytest.raises(OutsideBoxError, match=r"instance 1: state cA = 1.2 \(index 0\)"):
+        strict.reset(x0)
+    assert np.array_equal(strict.reset(x0, allow_outside=True), x0)
+    w = np.array([[0.0, 0.0], [0.0, 3.0]])
+    with pytest.raises(OutsideBoxError, match=r"instance 1: disturbance Tf = 3.0 \(index 1\)"):
+        strict.step(np.full((2, 1), 300.0), w)
+    assert np.array_equal(
+        strict.step(np.full((2, 1), 300.0), w, allow_outside=True),
+        lenient.step(np.full((2, 1), 300.0), w),
+    )
+    with pytest.raises(
+        SpecError, match=r"input must have shape \(2, 1\) for \('Tc',\) for 2 instances"
+    ):
+        strict.step(np.full((3, 1), 300.0))
+    with pytest.raises(SpecError, match=r"input must be numbers"):
+        strict.step([["hot"], ["cold"]])
+
+
+def test_values_on_a_bound_up_to_rounding_are_inside() -> None:
+    X, U, W = CSTR_SPEC.X, CSTR_SPEC.U, CSTR_SPEC.W
+    eps = 0.1 * BOUND_TOL
+    plant = cstr_plant()
+    on_x = [X.high[0] * (1 + eps), X.low[1] - eps * X.width[1]]
+    assert plant.reset(on_x).tolist() == on_x  # the state is taken as given
+    just_above = U.high[0] + eps * U.width[0]
+    ref = cstr_plant(x0=on_x, allow_outside=True)
+    # an input a rounding error above U goes to the FMU on U's bound (its declared range is exact)
+    assert np.array_equal(plant.step([just_above], [W.high[0] + 1e-12, W.low[1]]),
+                          ref.step([U.high[0]], [W.high[0] + 1e-12, W.low[1]]))  # fmt: skip
+    batch = cstr_batch(2)
+    batch.reset(np.array([on_x, on_x]))
+    assert np.isfinite(batch.step(np.full((2, 1), U.low[0] - eps * U.width[0]))).all()
+    with pytest.raises(OutsideBoxError):
+        plant.step([U.high[0] + 10 * BOUND_TOL * U.width[0]])

@@ -23,7 +23,7 @@ from fmpy.validation import validate_fmu
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
 from plantsim.fmu_plant import FMUError, FMUPlant, FMUPlantBatch, cstr_batch, cstr_plant
 from plantsim.plants import get_plant
-from plantsim.spec import Box, PlantSpec
+from plantsim.spec import Box, PlantSpec, SpecError
 
 ROOT = Path(__file__).resolve().parents[2]
 SCALE = CSTR_SPEC.X.width  # cA 0..1 mol/L, T 345..355 K
@@ -203,11 +203,12 @@ def test_guid_follows_the_model_hash(codegen: ModuleType) -> None:
 
 
 def test_bad_values_are_rejected_with_the_variable_named(cstr_gen: Path) -> None:
-    plant = FMUPlant(cstr_gen, CSTR_SPEC, x0=[0.5, 350.0])
+    # the FMU's own checks (past the plant's refusal of inputs outside U)
+    plant = FMUPlant(cstr_gen, CSTR_SPEC, x0=[0.5, 350.0], allow_outside=True)
     with pytest.raises(FMUError, match=r"Tc = 320 is outside its declared range \[285, 315\]"):
         plant.step([320.0])
     plant.reset([0.5, 350.0])
-    with pytest.raises(FMUError, match="cAf = nan is not finite"):
+    with pytest.raises(SpecError, match="cAf = nan is not finite"):  # refused before the FMU
         plant.step([300.0], [np.nan, 0.0])
     vr_ua = plant._lib.variables["UA"].vr
     with pytest.raises(Exception, match="fmi2SetReal"):  # the FMU itself refuses it

@@ -66,7 +66,7 @@ SCENARIO = textwrap.dedent(
 
     # (b) one plant: steps with and without w, save / reset / restore, a refused input, a failed
     # integration (fmi2DoStep), each followed by what the plant does next
-    plant = cstr_plant(x0=[0.5, 350.0])
+    plant = cstr_plant(x0=[0.5, 350.0], allow_outside=True)  # refusals left to the FMU
     xs, ts = [], []
     for k in range(300):
         if k == 100:
@@ -76,7 +76,7 @@ SCENARIO = textwrap.dedent(
         if k == 200:
             plant.restore(snap)
         if k == 220:
-            error(plant.step, [float("nan")])  # fmi2SetReal refuses: no reset needed
+            error(plant.step, [400.0])  # fmi2SetReal refuses: no reset needed
         if k == 261:  # then a step without w
             plant.reset([0.9, 354.9])
             starve(plant, plant._inst, [0.9, 354.9])
@@ -89,7 +89,7 @@ SCENARIO = textwrap.dedent(
 
     # (b) a batch: partial resets, a refused input, a refused state, a failed integration
     n = 5
-    batch = cstr_batch(n)
+    batch = cstr_batch(n, allow_outside=True)
     X0 = np.column_stack([np.linspace(0.3, 0.7, n), np.linspace(347.0, 353.0, n)])
     batch.reset(X0)
     xs, ts = [], []
@@ -99,7 +99,7 @@ SCENARIO = textwrap.dedent(
             batch.reset(X0[[4, 0]], index=[1, 3])
         if k == 120:
             bad = u.copy()
-            bad[2, 0] = float("nan")
+            bad[2, 0] = 400.0
             error(batch.step, bad)
             xs.append(batch.states)  # the others stepped
             batch.reset(X0[[2]], index=[2])

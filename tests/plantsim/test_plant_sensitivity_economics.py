@@ -100,7 +100,8 @@ def test_derived_sound_check_encloses_the_true_one_step_map(widen: str) -> None:
     (the model's ODE at tight tolerances), with either widening of the a-priori boxes."""
     rng = np.random.default_rng(13)
     spec = VDV.spec
-    check = SoundCheck(Polytope.from_box(spec.X), VDV.sensitivity_model(), widen=widen)
+    model = VDV.sensitivity_model()
+    check = SoundCheck(Polytope.from_box(spec.X), model, widen=widen, backend="numpy")
     assert check.backend == "numpy"
     x, u = spec.X.sample(rng, 40), spec.U.sample(rng, 40)
     enc = check.enclosure(x, u)
@@ -133,7 +134,7 @@ def test_cstr_numpy_sound_check_on_derived_bounds_is_never_bolder_than_the_c_one
     rng = np.random.default_rng(14)
     R = Polytope.from_box(CSTR_SPEC.X)
     c_check = SoundCheck(R)
-    d_check = SoundCheck(R, CSTR.sensitivity_model())
+    d_check = SoundCheck(R, CSTR.sensitivity_model(), backend="numpy")
     assert c_check.backend == "c" and d_check.backend == "numpy"
     x = np.column_stack([rng.uniform(0.3, 0.7, 30), rng.uniform(346.0, 354.0, 30)])
     u = CSTR_SPEC.U.sample(rng, 30)

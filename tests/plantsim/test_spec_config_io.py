@@ -96,3 +96,29 @@ def test_atomic_json_and_corrupt_detection(tmp_path: Path) -> None:
         write_json_atomic(tmp_path / "nan.json", {"x": float("nan")})
     assert not (tmp_path / "nan.json").exists()
     assert not any(n.startswith(".nan.json") for n in os.listdir(tmp_path))
+
+
+def test_config_floats_are_finite_and_seeds_in_range() -> None:
+    """A value no library can take is refused when the config is built, naming the field."""
+    from controllers.ppo import PPOConfig
+    from plantsim.config import MAX_SEED
+    from studies.offline_training import OfflineTrainingConfig
+
+    for bad in (float("inf"), float("-inf"), float("nan"), 10**400):
+        with pytest.raises(ConfigError, match=r"PPOConfig.learning_rate must be a finite number"):
+            from_dict(PPOConfig, {"learning_rate": bad})
+    with pytest.raises(ConfigError, match=r"PPOConfig.seed must be a seed in 0 .. 2,147,483,647"):
+        from_dict(PPOConfig, {"seed": 2**70})
+    with pytest.raises(ConfigError, match=r"got -1"):
+        from_dict(PPOConfig, {"seed": -1})
+    nested = r"OfflineTrainingConfig.evaluation.seed must be a seed"
+    with pytest.raises(ConfigError, match=nested):
+        from_dict(OfflineTrainingConfig, {"evaluation": {"seed": MAX_SEED + 1}})
+    assert from_dict(PPOConfig, {"seed": MAX_SEED, "learning_rate": 1}).learning_rate == 1.0
+
+
+def test_a_binary_file_is_a_corrupt_json_file(tmp_path: Path) -> None:
+    f = tmp_path / "r.json"
+    f.write_bytes(b"\x80\x04\x95 not text")  # a pickle's first bytes
+    with pytest.raises(CorruptFileError, match="is not a UTF-8 text file"):
+        read_json(f)

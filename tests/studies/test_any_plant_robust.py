@@ -98,9 +98,9 @@ def test_online_robust_runs_on_van_de_vusse_with_its_own_checks(vdv: dict, tmp_p
     for name in ("sound-uniform", "sound-adversarial", "sound-worst"):
         assert arms[name]["episodes_left_R_r"] == 0, name  # the sound worst case keeps it in R_r
         assert arms[name]["steps_outside_R_r"] == 0, name
-    # the generic paths: numpy sound check on the derived bounds, FMU central differences
+    # the generic paths: generated-C sound check on the derived bounds, FMU central differences
     checks = res["checks"]
-    assert checks["sound"]["backend"] == "numpy"
+    assert checks["sound"]["backend"] == "generated"
     assert checks["sound"]["model"]["model"] == "van_de_vusse"
     assert checks["sound"]["model"]["second_derivative_bounds"] == "interval"
     assert checks["closed-form"]["linearizer"]["kind"] == "fmu_central_differences"
@@ -129,7 +129,7 @@ def test_online_robust_refuses_the_cstrs_set_and_the_cstrs_fast_path(
 
 
 def test_cstr_checks_keep_their_fast_paths_with_the_plants_parameters(cstr_sets: Path) -> None:
-    from controllers.robust import CSTRSensitivityModel, HybridLinearizer
+    from controllers.robust import CSTRSensitivityModel, HybridLinearizer, ModelLinearizer
 
     rp = resolve_plant(PlantConfig(parameters={"UA": 40_000.0}))
     R = resolve_plant().load_set(cstr_sets / "rcis.json", robust=True).polytope
@@ -139,6 +139,15 @@ def test_cstr_checks_keep_their_fast_paths_with_the_plants_parameters(cstr_sets:
     hybrid = online_robust.make_check("closed-form", R, linearizer="hybrid", plant=rp)
     assert isinstance(hybrid.linearizer, HybridLinearizer)
     assert hybrid.linearizer.params.UA == 40_000.0
+    own = online_robust.make_check("closed-form", R, plant=rp)  # auto: the C model, the UA
+    assert isinstance(own.linearizer, ModelLinearizer) and own._own
+    assert own.linearizer.params.UA == 40_000.0
+    # a user's CSTR FMU: auto takes that FMU's step as the nominal prediction
+    foreign = resolve_plant(PlantConfig(fmu=str(rp.fmu_path)))
+    assert online_robust.resolve_linearizer("auto", foreign) == "hybrid"
+    assert online_robust.resolve_linearizer("auto", resolve_plant(VDV)) == "fmu"
+    with pytest.raises(ConfigError, match="model linearizer is the paper CSTR's"):
+        online_robust.resolve_linearizer("model", resolve_plant(VDV))
     # the controllers' model is the hand-written CSTR model with the plant's UA
     x, u = np.array([0.5, 350.0]), np.array([300.0])
     np.testing.assert_allclose(
@@ -161,7 +170,7 @@ def test_timing_runs_on_van_de_vusse(vdv: dict, cstr_sets: Path, tmp_path: Path)
     assert res["checks"]["milp"]["decisions_differ"] == 0
     assert res["checks"]["milp"]["max_abs_margin_diff_vs_closed_form"] < 1e-9
     assert "closed_form_over_casadi" in res["ratios"]
-    assert res["check_descriptions"]["sound"]["backend"] == "numpy"
+    assert res["check_descriptions"]["sound"]["backend"] == "generated"
     with pytest.raises(ConfigError, match="cannot be used as the RCIS of 'van_de_vusse'"):
         timing.main(
             from_dict(

@@ -158,3 +158,39 @@ def test_config_checks() -> None:
         ConfigError, match="episode_steps must agree: study 100, env 200, evaluation 200"
     ):
         check_episode_steps(study=100, env=EnvConfig(), evaluation=EvalConfig())
+
+
+def test_a_config_file_that_leaves_settings_out_gets_them_from_the_commands_preset(
+    tmp_path: Path,
+) -> None:
+    """``{}`` is the CLI's default preset (quick), not the dataclass defaults; a partial file
+    keeps the rest of its preset, nested settings included."""
+    import argparse
+
+    from studies.offline_training import OfflineTrainingConfig
+
+    quick = common.load_preset(OfflineTrainingConfig, "offline_training", "quick")
+    paper = common.load_preset(OfflineTrainingConfig, "offline_training", "paper")
+    assert quick.runs != OfflineTrainingConfig().runs  # the trap: the defaults are not quick
+
+    def base(data: dict, preset: str = "quick") -> OfflineTrainingConfig:
+        f = tmp_path / "c.json"
+        f.write_text(json.dumps(data), encoding="utf-8")
+        args = argparse.Namespace(config=str(f), preset=preset)
+        return common.base_config(OfflineTrainingConfig, "offline_training", args)
+
+    assert base({}) == quick
+    assert base({}, "paper") == paper
+    assert base({"preset": "paper"}) == paper  # the preset the file names
+    part = base({"ppo": {"episodes": 500}})
+    assert part.ppo.episodes == 500 and part.ppo.learning_rate == quick.ppo.learning_rate
+    assert part.runs == quick.runs
+
+
+def test_the_studies_spread_is_the_sample_standard_deviation() -> None:
+    # the probe's case: 33.45 ± 1.85 was the population value; the sample one is 2.62
+    assert round(float(common.sample_std([31.6, 35.3])), 2) == 2.62
+    assert float(common.sample_std([4.0])) == 0.0
+    np.testing.assert_allclose(
+        common.sample_std([[1.0, 10.0], [3.0, 14.0]], axis=0), [np.sqrt(2.0), np.sqrt(8.0)]
+    )

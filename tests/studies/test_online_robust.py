@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from controllers.ppo import CISPPO, PPOConfig
+from controllers.robust import ModelLinearizer
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.disturbance import AdversarialDisturbance, WorstCaseDisturbance
@@ -196,6 +197,20 @@ def test_bad_settings_and_missing_inputs(setup: dict, tmp_path: Path) -> None:
         online_robust.main(_cfg(setup, tmp_path, set_file=str(tmp_path / "x.json")))
     for preset in ("quick", "default", "paper"):
         assert load_preset(OnlineRobustConfig, "online_robust", preset).preset == preset
+    with pytest.raises(ConfigError, match=r"linearizer = 'finite' is not valid; choose one of"):
+        _cfg(setup, tmp_path, linearizer="finite")
+
+
+def test_the_linearizer_is_part_of_the_arms_that_use_it(setup: dict, tmp_path: Path) -> None:
+    from studies.online_robust import _arm_key
+
+    cfg = _cfg(setup, tmp_path)
+    assert "linearizer" not in _arm_key(cfg, "sound", "uniform", "model")
+    assert "linearizer" not in _arm_key(cfg, "nominal", "worst", "model")
+    for c, d in (("closed-form", "uniform"), ("milp", "worst"), ("sound", "adversarial")):
+        assert _arm_key(cfg, c, d, "model")["linearizer"] == "model"
+        assert _arm_key(cfg, c, d, "model") != _arm_key(cfg, c, d, "fmu")
+    assert isinstance(make_check("closed-form", setup["rcis"].polytope).linearizer, ModelLinearizer)
 
 
 def test_timing_study_reports_every_check(setup: dict, tmp_path: Path) -> None:
@@ -208,8 +223,8 @@ def test_timing_study_reports_every_check(setup: dict, tmp_path: Path) -> None:
     )  # fmt: skip
     res = read_json(timing.main(cfg) / "results.json")
     assert set(res["checks"]) == {
-        "nominal", "closed-form", "closed-form-hybrid", "milp", "milp-cold", "milp-rebuilt",
-        "sound",
+        "nominal", "closed-form", "closed-form-hybrid", "closed-form-fmu", "milp", "milp-cold",
+        "milp-rebuilt", "sound",
     }  # fmt: skip
     for v in res["checks"].values():
         assert 0 < v["check"]["median"] <= v["check"]["p95"] <= v["check"]["max"]
@@ -217,8 +232,29 @@ def test_timing_study_reports_every_check(setup: dict, tmp_path: Path) -> None:
     assert res["checks"]["milp"]["max_abs_margin_diff_vs_closed_form"] < 1e-6
     assert res["checks"]["milp"]["decisions_differ"] == 0
     assert res["checks"]["milp-cold"]["max_abs_margin_diff_vs_closed_form"] < 1e-6
-    # the hybrid linearization's S differs from the FMU differences' by ~5e-9 (scaled)
+    # the C model's state and the FMU step differ by ~1e-9, the hybrid's S and the FMU
+    # differences' by ~5e-9 (scaled)
     assert res["checks"]["closed-form-hybrid"]["max_abs_margin_diff_vs_closed_form"] < 1e-7
+    assert res["checks"]["closed-form-fmu"]["max_abs_margin_diff_vs_closed_form"] < 1e-7
     assert (cfg.folder / "timing.png").stat().st_size > 10_000
     for preset in ("quick", "default", "paper"):
         assert load_preset(timing.TimingConfig, "timing", preset).preset == preset
+
+
+def test_list_options_are_validated_even_when_empty() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    online_robust.add_cli(parser.add_subparsers())
+    cases = (
+        ("--checks", "", r"checks = \[\] is not valid; choose from: sound"),
+        ("--checks", "sound,", r"checks = \['sound', ''\] is not valid"),
+        ("--disturbances", " ", r"disturbances = \[\] is not valid"),
+    )
+    for opt, val, msg in cases:
+        args = parser.parse_args(["online-robust", opt, val])
+        with pytest.raises(ConfigError, match=msg):
+            online_robust.config_from_args(args)
+    args = parser.parse_args(["online-robust", "--checks", "sound, nominal", "--linearizer", "fmu"])
+    cfg = online_robust.config_from_args(args)
+    assert cfg.checks == ("sound", "nominal") and cfg.linearizer == "fmu"

@@ -86,6 +86,35 @@ def test_study_runs_resumes_and_reports(setup: dict, tmp_path: Path) -> None:
     assert res_b["failure_rate_percent"] == fr
 
 
+def test_hard_starts_come_first_and_are_where_the_agent_alone_fails(
+    setup: dict, tmp_path: Path
+) -> None:
+    cfg = _cfg(setup, tmp_path, hard_start_share=0.5, hard_start_candidates=40)
+    folder = online_stability.main(cfg)
+    on = read_json(folder / "results.json")["online"]
+    hard = on["hard_starts"]
+    assert hard["wanted"] == 3 and hard["found"] == 3 and hard["candidates"] == 40
+    assert 3 <= hard["candidates_failed"] <= 40
+    rows = np.loadtxt(folder / "episodes.csv", delimiter=",", skiprows=1, ndmin=2)
+    x0 = rows[:, 1:3]
+    # the independent check: the offline agent alone, unsupervised, leaves R from the first 3
+    from plantsim.invariance import load_invariant_set
+    from studies.evaluation import failure_rate
+
+    agent = CISPPO.load(setup["agent"], CSTR_SPEC)
+    R = load_invariant_set(setup["set_file"]).polytope
+    res = failure_rate(agent.act_batch, cstr_batch(6), R, x0, cfg.episode_steps)
+    assert res.failed[:3].all()
+    # the rest are the uniform starts of a run without hard starts, in order
+    plain = np.asarray(R.sample(np.random.default_rng(cfg.seed), cfg.episodes))
+    np.testing.assert_array_equal(x0[3:], plain[3:])
+    # and Algorithm 2 retrained the agent online on them
+    assert on["unsafe_proposals"] >= 1 and on["resolved_by_retraining"] >= 1
+    assert on["updates"] >= 1 and rows[:3, 6].sum() >= 1  # unsafe_proposals of the hard starts
+    with pytest.raises(ConfigError, match=r"hard_start_share must be a number in \[0, 1\], got 2"):
+        _cfg(setup, tmp_path, hard_start_share=2)
+
+
 def test_missing_agent_and_bad_settings_are_clear_errors(setup: dict, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="offline-training"):
         online_stability.main(_cfg(setup, tmp_path, agent=str(tmp_path / "nope")))
@@ -108,3 +137,26 @@ def test_presets_load_and_cli_parses() -> None:
     args = parser.parse_args(["online-stability", "--preset", "paper", "--agent", "x/y"])
     cfg = online_stability.config_from_args(args)
     assert cfg.agent == "x/y" and cfg.episodes == 10_000
+
+
+def test_an_edited_chunk_is_redone_not_merged(
+    setup: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    cfg = _cfg(setup, tmp_path)
+    folder = online_stability.main(cfg)
+    first = read_json(folder / "results.json")["online"]
+    f = folder / "state" / "chunk-0000.json"
+    doc = json.loads(f.read_text(encoding="utf-8"))
+    doc["rows"][0]["left_R"] = 1  # an exit the run never had
+    f.write_text(json.dumps(doc), encoding="utf-8")
+    (folder / "results.json").unlink()
+    capsys.readouterr()
+    online_stability.main(cfg)
+    err = capsys.readouterr().err
+    assert "redoing from chunk 0" in err and "was edited" in err
+    again = read_json(folder / "results.json")["online"]
+    assert again["episodes_left_R"] == 0 == first["episodes_left_R"]
+    assert again["updates"] == first["updates"]
+    assert "content_sha256" in json.loads(f.read_text(encoding="utf-8"))

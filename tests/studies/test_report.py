@@ -467,3 +467,45 @@ def test_a_stage_is_finished_when_its_results_record_the_same_config(tmp_path: P
     path.write_text("{", encoding="utf-8")
     assert stage.finished() is None  # corrupt: run it
     assert stages["sets"].finished() is None and stages["report"].finished() is None
+
+
+def test_report_says_what_the_files_say(tmp_path: Path) -> None:
+    """Parameters and FMUs from each result's plant provenance, one row per FMU, 'not in this
+    preset' apart from 'not run', and no retraining time without a retraining step."""
+    root = _tree(tmp_path / "results")
+    fmu = str(root / "CSTR.fmu")
+    plant = {"name": "cstr", "fmu": fmu, "fmu_sha256": "12" * 32,
+             "parameters": {"q": 100.0, "UA": 40_000.0}}  # fmt: skip
+    for study in ("online-stability", "timing", "objectives"):
+        f = root / study / "quick" / "results.json"
+        data = json.loads(f.read_text(encoding="utf-8"))
+        data["plant"] = plant
+        if study == "online-stability":
+            data["online"]["unsafe_proposals"] = 0
+        f.write_text(json.dumps(data), encoding="utf-8")
+    f = root / "online-robust" / "quick" / "results.json"
+    data = json.loads(f.read_text(encoding="utf-8"))
+    data["config"]["checks"], data["config"]["disturbances"] = (
+        ["closed-form", "nominal"],
+        ["uniform"],
+    )
+    del data["arms"]["milp-uniform"], data["arms"]["closed-form-uniform"]
+    f.write_text(json.dumps(data), encoding="utf-8")
+    out = rp.main("quick", root, tmp_path / "out")
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "not recorded in the results" not in md and "code's defaults" not in md
+    assert "| UA | 40000 |" in md and "as recorded in the results of: " in md
+    fmu_rows = [line for line in md.splitlines() if f"`{fmu}`" in line and "12121212" in line]
+    assert len(fmu_rows) == 1 and "Online stability" in fmu_rows[0] and "Time" in fmu_rows[0]
+    rep = rp.build_report(root, "quick")
+    assert _row(rep, "MILP check, uniform w").verdict == "not in this preset"
+    assert _row(rep, "closed-form worst case").ours == "arm not run"
+    assert _row(rep, "closed-form worst case").verdict == "not run"
+    assert "none (no unsafe proposal)" in md
+    # results made with other parameters are named as a problem
+    f = root / "timing" / "quick" / "results.json"
+    data = json.loads(f.read_text(encoding="utf-8"))
+    data["plant"] = {**plant, "parameters": {"q": 100.0, "UA": 50_000.0}}
+    f.write_text(json.dumps(data), encoding="utf-8")
+    rep = rp.build_report(root, "quick")
+    assert any("different plant parameters" in p and "50000" in p for p in rep.problems)

@@ -449,11 +449,13 @@ def test_a_task_continues_from_the_state_it_saved_before_a_crash(tmp_path: Path)
     ]  # fmt: skip
     with pytest.raises(RuntimeError, match="killed at 3"):
         run_sweep(tasks, tmp_path, SerialBackend(), show_progress=False)
-    assert (tmp_path / "runs" / ".partial" / "g" / "run-0.pkl").exists()
+    partial = tmp_path / "runs" / ".partial" / "g"
+    assert (partial / "run-0.state.json").exists()  # the state: JSON + one .npz, no pickle
+    assert len(list(partial.glob("run-0.state.*.npz"))) == 1  # older arrays deleted
     crash.unlink()
     s = run_sweep(tasks, tmp_path, SerialBackend(), show_progress=False)
     assert s.results["g/run-0"]["resumed_from"] == 3 and s.results["g/run-1"]["resumed_from"] == 0
-    assert not list((tmp_path / "runs" / ".partial").rglob("*.pkl"))  # deleted once done
+    assert not [p for p in partial.parent.rglob("*") if p.is_file()]  # deleted once done
     assert save_task_state(1) is False and load_task_state() is None  # outside a task
 
 
