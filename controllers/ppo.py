@@ -52,6 +52,41 @@ from plantsim.spec import PlantSpec, SpecError
 __all__ = ["PPOConfig", "CISPPO", "PPOController", "RewardNormalizer", "unchecked_distributions"]
 
 
+FMU_INSTANCE_BYTES = 48 * 1024
+"""Memory of one more CSTR FMU instance in a batch (measured: about 50 KiB each for 500)."""
+BUFFER_BYTES_PER_STEP = 64
+"""Rollout-buffer bytes per environment step (observation, action, reward, value, log-prob,
+advantage, return, episode start), at least."""
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to new work (``MemAvailable`` of ``/proc/meminfo``), or None
+    where that is not known."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_memory(needed: int, what: str) -> None:
+    """Refuse ``what`` when it needs more than the memory available now, with both numbers.
+
+    Raises:
+        ConfigError: ``needed`` bytes exceed :func:`available_memory`.
+    """
+    free = available_memory()
+    if free is not None and needed > free:
+        raise ConfigError(
+            f"{what} needs at least {needed / 2**30:,.1f} GiB of memory, more than the "
+            f"{free / 2**30:,.1f} GiB available on this machine: make n_envs (or the number of "
+            "runs trained together) smaller"
+        )
+
+
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO hyperparameters; the defaults are the paper's (Sec. 5.2) plus documented choices.
@@ -127,6 +162,24 @@ class PPOConfig:
             raise ConfigError(
                 f"PPOConfig.net_arch must be one or more positive layer widths, got {self.net_arch}"
             )
+        if self.batch_size > self.steps_per_update:
+            raise ConfigError(
+                f"PPOConfig.batch_size = {self.batch_size} must be <= n_envs * episode_steps = "
+                f"{self.steps_per_update} (the steps of one update: a larger minibatch is that "
+                f"whole update); set batch_size <= {self.steps_per_update}"
+            )
+        check_memory(self.memory_estimate(), "one PPO agent (PPOConfig)")
+
+    def memory_estimate(self, seeds: int = 1) -> int:
+        """Bytes that training ``seeds`` agents of this config together holds at least: per
+        environment one FMU instance (:data:`FMU_INSTANCE_BYTES`) and its share of the rollout
+        buffer (:data:`BUFFER_BYTES_PER_STEP` per step), and the networks with their Adam
+        moments (float32). A floor, not a forecast: it exists to refuse sizes no machine here
+        can hold before any of it is allocated."""
+        widths = (8, *(int(n) for n in self.net_arch), 8)  # 8: generous state / action widths
+        params = 2 * sum(a * b + b for a, b in zip(widths[:-1], widths[1:], strict=True))
+        per_env = FMU_INSTANCE_BYTES + self.episode_steps * BUFFER_BYTES_PER_STEP
+        return seeds * (self.n_envs * per_env + 4 * 4 * params)
 
     @property
     def steps_per_update(self) -> int:

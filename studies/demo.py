@@ -20,7 +20,7 @@ import numpy as np
 
 from controllers.lqr import LQRConfig, LQRController, default_lqr_config
 from plantsim.config import ConfigError, to_dict
-from plantsim.io import write_json_atomic
+from plantsim.io import seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from plantsim.spec import PlantSpec
 from studies.plots import plot_state_space, plot_time_series
@@ -128,7 +128,7 @@ def main(config: DemoConfig | None = None) -> Path:
         "runs": [tr.summary() for tr in runs],
         "all_stayed_in_X": all(not tr.summary()["left_X"] for tr in runs),
     }
-    write_json_atomic(out / "results.json", results)
+    write_json_atomic(out / "results.json", seal(results))
     _print_table(runs, out, what, spec)
     return out
 

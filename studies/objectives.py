@@ -53,7 +53,7 @@ from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.disturbance import UniformDisturbance
 from plantsim.envs import EnvConfig
-from plantsim.io import write_csv_atomic, write_json_atomic
+from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.objectives import ObjectiveConfig, check_objective, suggest_r2
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from studies.common import (
@@ -620,7 +620,7 @@ def _write(
         },  # fmt: skip
         "wall_seconds_total": time.perf_counter() - t_start,
     }
-    write_json_atomic(folder / "results.json", results)
+    write_json_atomic(folder / "results.json", seal(results))
     _plot_le(folder, le, cfg, paper)
     print(
         f"\nControl objectives ({cfg.preset}: plant {rp.name}, {cfg.episodes} episodes, uniform w,"

@@ -29,6 +29,7 @@ config checks, the offline studies' command line) is in :mod:`studies.common`.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -39,10 +40,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO, PPOConfig, check_memory
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
-from plantsim.io import CorruptFileError, read_json, write_csv_atomic, write_json_atomic
+from plantsim.io import CorruptFileError, read_json, seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.sets import Polytope
 from plantsim.spec import PlantSpec
@@ -65,7 +66,6 @@ from studies.sweep import (
     make_backend,
     run_sweep,
     save_task_state,
-    seal,
     sweep_task,
 )
 
@@ -439,6 +439,23 @@ def _tasks(
     return tasks, where
 
 
+def _check_task_memory(tasks: Sequence[Task], workers: int) -> None:
+    """Refuse, before any work, tasks that the machine cannot hold side by side: the largest
+    task's :meth:`~controllers.ppo.PPOConfig.memory_estimate` times the processes running at
+    once (:func:`controllers.ppo.check_memory`)."""
+    if not tasks:
+        return
+    side_by_side = min(len(tasks), workers or os.cpu_count() or 1)
+    need = max(
+        from_dict(PPOConfig, t.args["ppo"]).memory_estimate(len(t.args.get("seeds", [0])))
+        for t in tasks
+    )
+    check_memory(
+        need * side_by_side, f"{side_by_side} training task(s) side by side, the largest of "
+        f"{max(len(t.args.get('seeds', [0])) for t in tasks)} agent(s)"
+    )  # fmt: skip
+
+
 def run_trainings(
     plans: Sequence[RunPlan],
     folder: Path,
@@ -470,6 +487,7 @@ def run_trainings(
     """
     check_trainer(trainer, seeds_per_task)
     tasks, where = _tasks(plans, trainer, seeds_per_task)
+    _check_task_memory(tasks, workers)
     sweep = run_sweep(tasks, folder, _backend(workers), desc=desc)
 
     def run_result(p: RunPlan) -> dict[str, Any]:
@@ -639,7 +657,7 @@ def main(config: OfflineTrainingConfig | None = None) -> Path:
             "episodes": 10_000,
         },
     }
-    write_json_atomic(folder / "results.json", results)
+    write_json_atomic(folder / "results.json", seal(results))
     _plot_curves(folder / "training_score.png", episodes, mean, std, cfg)
     _print_table(results, cfg)
     return folder

@@ -74,7 +74,7 @@ from plantsim.disturbance import (
     WorstCaseDisturbance,
 )
 from plantsim.envs import EnvConfig
-from plantsim.io import write_csv_atomic, write_json_atomic
+from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from studies.common import (
     PRESETS,
@@ -671,7 +671,7 @@ def _write(
         "paper": PAPER,
         "wall_seconds_total": time.perf_counter() - t_start,
     }
-    write_json_atomic(folder / "results.json", results)
+    write_json_atomic(folder / "results.json", seal(results))
     _plot(folder, arms, cfg)
     paper = cfg.plant.is_default
     W = rp.spec.W

@@ -473,7 +473,7 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
         "paper": PAPER,
         "wall_seconds_total": time.perf_counter() - t_start,
     }
-    write_json_atomic(folder / "results.json", results)
+    write_json_atomic(folder / "results.json", seal(results))
     _print(results, cfg)
     return folder
 

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from plantsim.io import CorruptFileError, read_json, write_text_atomic
+from plantsim.io import CorruptFileError, check_sealed, read_json, write_text_atomic
 from studies.common import PRESETS, check_preset
 from studies.paper import PAPER
 from studies.run_all import DEFAULT_RESULTS, stage_commands
@@ -189,7 +189,7 @@ def load_results(results: str | Path, preset: str) -> dict[str, Loaded]:
             out[s.key] = Loaded(s, path, "missing")
             continue
         try:
-            data = read_json(path)
+            data = check_sealed(path, read_json(path))  # edited or unsealed: not shown
         except (CorruptFileError, OSError, UnicodeDecodeError) as e:
             out[s.key] = Loaded(s, path, "corrupt", error=f"{type(e).__name__}: {e}")
             continue

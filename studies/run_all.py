@@ -447,11 +447,11 @@ def results_match(results_file: Path, config: Any) -> str | None:
     whose ``config`` equals ``config`` (a study config dataclass; ``workers`` aside), else
     ``None``."""
     from plantsim.config import to_dict
-    from plantsim.io import read_json
+    from plantsim.io import check_sealed, read_json
 
     try:
-        data = read_json(results_file)
-    except (OSError, ValueError):  # missing, unreadable or corrupt: run the stage
+        data = check_sealed(results_file, read_json(results_file))
+    except (OSError, ValueError):  # missing, unreadable, corrupt or edited: run the stage
         return None
     if isinstance(data, dict) and _comparable(data.get("config")) == _comparable(
         _normalized(to_dict(config))

@@ -32,7 +32,7 @@ import numpy as np
 from controllers.ppo import PPOConfig
 from plantsim.config import ConfigError, to_dict
 from plantsim.envs import EnvConfig
-from plantsim.io import write_csv_atomic, write_json_atomic
+from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from studies.common import (
     check_episode_steps,
@@ -225,7 +225,7 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
             for m in MODES
         },
     }
-    write_json_atomic(folder / "results.json", results)
+    write_json_atomic(folder / "results.json", seal(results))
     _plot(folder / "failure_vs_episodes.png", cfg, rate)
     _print_table(results, cfg)
     return folder

@@ -47,7 +47,7 @@ from plantsim.invariance import (
     load_set,
     model_hash,
 )
-from plantsim.io import CorruptFileError, save_figure_atomic, write_json_atomic
+from plantsim.io import CorruptFileError, save_figure_atomic, seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from plantsim.sets import Polytope
 from studies.common import (
@@ -197,7 +197,7 @@ def main(config: SetsStudyConfig | None = None) -> Path:
 
         plt.close(fig)
         summary["figure"] = str(out / "sets.png")
-    write_json_atomic(out / "summary.json", summary)
+    write_json_atomic(out / "summary.json", seal(summary))
     return out
 
 

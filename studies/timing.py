@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from plantsim.config import ConfigError, from_dict, to_dict
-from plantsim.io import write_csv_atomic, write_json_atomic
+from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from studies.common import (
     PRESETS,
@@ -210,7 +210,7 @@ def main(config: TimingConfig | None = None) -> Path:
         "machine": {"cores": _cores()},
     }
     write_csv_atomic(folder / "timing.csv", ["check", "kind", "i", "seconds"], rows)
-    write_json_atomic(folder / "results.json", results)
+    write_json_atomic(folder / "results.json", seal(results))
     _plot(folder, summary, rows, cfg)
     _print(results, cfg)
     return folder
@@ -255,14 +255,23 @@ def _plot(folder: Path, summary: dict[str, Any], rows: list[list[Any]], cfg: Tim
 
 
 def _print(results: dict[str, Any], cfg: TimingConfig) -> None:
-    print(f"\nTiming of the safety checks ({cfg.preset}; median / p95 / max)")
-    print(f"{'check':<20}{'one check (ms)':>26}{'one update (ms)':>28}")
+    print(f"\nTiming of the safety checks ({cfg.preset}), in ms")
+    print(f"{'':<20}{'one check':^26}{'one update':^28}")
+    print(
+        f"{'check':<20}{'median':>10}{'p95':>8}{'max':>8}{'median':>12}{'p95':>8}{'max':>8}"
+        f"{'accepted':>10}{'sound rejects':>15}"
+    )
     for name, v in results["checks"].items():
         c, u = v["check"], v["update"]
         print(
             f"{name:<20}{1e3 * c['median']:>10.3f}{1e3 * c['p95']:>8.3f}{1e3 * c['max']:>8.2f}"
             f"{1e3 * u['median']:>12.3f}{1e3 * u['p95']:>8.3f}{1e3 * u['max']:>8.2f}"
+            f"{v['accepted']:>10}{v['accepted_where_sound_rejects']:>15}"
         )
+    print(
+        "accepted: of the timed (x, u), those the check calls safe; sound rejects: of them, "
+        "those the sound check does not"
+    )
     print("paper (Pyomo + Gurobi): 200 ms per MILP, ~2,000 ms per update; sampling time 6,000 ms")
     m = results["checks"]["milp"]
     print(

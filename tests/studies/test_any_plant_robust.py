@@ -188,7 +188,7 @@ def test_timing_runs_on_van_de_vusse(vdv: dict, cstr_sets: Path, tmp_path: Path)
 def _objectives_cfg(vdv: dict, out: Path, **kw) -> objectives.ObjectivesConfig:
     data = {
         "preset": "custom-tiny",
-        "ppo": {"episodes": 20, "n_envs": 10, "episode_steps": 30},
+        "ppo": {"episodes": 20, "n_envs": 10, "episode_steps": 30, "batch_size": 300},
         "episodes": 2,
         "episode_steps": 30,
         "chunk": 2,

@@ -28,7 +28,7 @@ def set_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _cfg(set_file: Path, out: Path, **kw) -> ObjectivesConfig:
     data = {
         "preset": "custom-tiny",
-        "ppo": {"episodes": 20, "n_envs": 10, "episode_steps": 30},
+        "ppo": {"episodes": 20, "n_envs": 10, "episode_steps": 30, "batch_size": 300},
         "episodes": 3,
         "episode_steps": 30,
         "chunk": 2,

@@ -20,7 +20,7 @@ from plantsim.objectives import ObjectiveConfig
 from studies import objectives
 from studies.objectives import ObjectivesConfig
 
-PPO = PPOConfig(episodes=20, n_envs=10, episode_steps=30, seed=4)
+PPO = PPOConfig(episodes=20, n_envs=10, episode_steps=30, batch_size=300, seed=4)
 
 
 @pytest.fixture(scope="module")

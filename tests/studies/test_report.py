@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+from plantsim.io import seal
 from studies import report as rp
 from studies.run_all import STAGE_NAMES, Stage, build_stages, run_all, stage_commands
 
@@ -36,7 +37,11 @@ def _png(path: Path) -> None:
 
 
 def _write(path: Path, obj: Any) -> None:
+    """A results file as the studies write it: ``results.json`` / ``summary.json`` sealed with
+    their content hash (:func:`plantsim.io.seal`), other files as given."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.name in ("results.json", "summary.json"):
+        obj = seal(obj)
     path.write_text(json.dumps(obj), encoding="utf-8")
 
 
@@ -283,7 +288,7 @@ def test_field_of_an_older_schema_shows_not_recorded(tmp_path: Path) -> None:
     del data["with_cis_lower_at_every_size"]
     del data["table"][0]["without_cis_std"]
     data["table"][1].pop("with_cis_mean")
-    f.write_text(json.dumps(data), encoding="utf-8")
+    _write(f, data)
     rep = rp.build_report(root, "quick")
     row = _row(rep, "with CIS lower than without at every size")
     assert row.ours == "not recorded" and row.verdict == "not recorded"
@@ -482,7 +487,7 @@ def test_report_says_what_the_files_say(tmp_path: Path) -> None:
         data["plant"] = plant
         if study == "online-stability":
             data["online"]["unsafe_proposals"] = 0
-        f.write_text(json.dumps(data), encoding="utf-8")
+        _write(f, data)
     f = root / "online-robust" / "quick" / "results.json"
     data = json.loads(f.read_text(encoding="utf-8"))
     data["config"]["checks"], data["config"]["disturbances"] = (
@@ -490,7 +495,7 @@ def test_report_says_what_the_files_say(tmp_path: Path) -> None:
         ["uniform"],
     )
     del data["arms"]["milp-uniform"], data["arms"]["closed-form-uniform"]
-    f.write_text(json.dumps(data), encoding="utf-8")
+    _write(f, data)
     out = rp.main("quick", root, tmp_path / "out")
     md = (out / "report.md").read_text(encoding="utf-8")
     assert "not recorded in the results" not in md and "code's defaults" not in md
@@ -506,6 +511,23 @@ def test_report_says_what_the_files_say(tmp_path: Path) -> None:
     f = root / "timing" / "quick" / "results.json"
     data = json.loads(f.read_text(encoding="utf-8"))
     data["plant"] = {**plant, "parameters": {"q": 100.0, "UA": 50_000.0}}
-    f.write_text(json.dumps(data), encoding="utf-8")
+    _write(f, data)
     rep = rp.build_report(root, "quick")
     assert any("different plant parameters" in p and "50000" in p for p in rep.problems)
+
+
+def test_an_edited_results_file_is_not_shown(tmp_path: Path) -> None:
+    """The probe's edit: a better number typed into a results file is not reported."""
+    root = _tree(tmp_path / "results")
+    f = root / "offline-training" / "quick" / "results.json"
+    data = json.loads(f.read_text(encoding="utf-8"))
+    data["failure_rate_percent"]["best"] = 0.0  # edited by hand, not resealed
+    f.write_text(json.dumps(data), encoding="utf-8")
+    loaded = rp.load_results(root, "quick")["offline-training"]
+    assert loaded.status == "corrupt" and "was edited" in loaded.error
+    rep = rp.build_report(root, "quick")
+    assert _row(rep, "offline failure rate with CIS, mean").verdict == "not run"
+    assert any(str(f) in p and "was edited" in p for p in rep.problems)
+    del data["content_sha256"]  # an unsealed file (an older version's) is not shown either
+    f.write_text(json.dumps(data), encoding="utf-8")
+    assert "has no content_sha256" in rp.load_results(root, "quick")["offline-training"].error

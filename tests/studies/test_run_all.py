@@ -294,16 +294,16 @@ def test_stages_side_by_side_share_the_cores(monkeypatch: pytest.MonkeyPatch) ->
 
 
 def test_a_stage_is_finished_whatever_workers_its_results_record(tmp_path: Path) -> None:
-    from plantsim.io import write_json_atomic
+    from plantsim.io import seal, write_json_atomic
 
     stage = {s.name: s for s in build_stages("quick", tmp_path)}["offline-training"]
     found = ra._config_of(stage.argv)
     assert found is not None
     cfg, path = found
     assert stage.finished() is None
-    write_json_atomic(path, {"config": {**to_dict(cfg), "workers": 1}})
+    write_json_atomic(path, seal({"config": {**to_dict(cfg), "workers": 1}}))
     assert "results for this config exist" in (stage.finished() or "")
-    write_json_atomic(path, {"config": {**to_dict(cfg), "workers": 1, "runs": 3}})
+    write_json_atomic(path, seal({"config": {**to_dict(cfg), "workers": 1, "runs": 3}}))
     assert stage.finished() is None
 
 
@@ -418,3 +418,12 @@ def test_the_command_runs_stages_side_by_side_with_logs(
     captured = capsys.readouterr()
     assert "FAILED" in captured.out and "| " in captured.out  # the log's last lines
     assert "run-all: stopped" in captured.err and f"--results {root}" in captured.err
+
+
+def test_an_edited_results_file_does_not_count_as_finished(tmp_path: Path) -> None:
+    from plantsim.io import seal, write_json_atomic
+
+    stage = {s.name: s for s in build_stages("quick", tmp_path)}["offline-training"]
+    cfg, path = ra._config_of(stage.argv)  # type: ignore[misc]
+    write_json_atomic(path, {**seal({"config": to_dict(cfg)}), "best": 0.0})
+    assert stage.finished() is None
