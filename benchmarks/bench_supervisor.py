@@ -24,7 +24,7 @@ Besides the mean per counted step (the target's measure) it prints the median of
 which a busy machine's preemptions move much less, and the load average before and after (the
 machine may be shared: compare the same-run ratios, not numbers of different runs).
 
-Target (issue 8): ours <= 50 µs per safe step. Workload: short closed-loop episodes (20 steps) on
+Target: ours <= 50 µs per safe step. Workload: short closed-loop episodes (20 steps) on
 the FMU from starts where a freshly initialized PPO agent's action is safe, inside a band-shaped
 CIS polytope (a fixed stand-in for the computed one); only the supervisor's (or the naive
 path's) time is counted, not the plant's steps. Online the next state is the bits the model
@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  same decisions at every step: {'yes' if same else 'NO'}")
     target = 50.0
     print(
-        f"TARGET (issue 8): ours <= {target:.0f} µs per safe step (mean): {med['ours']:.1f} µs "
+        f"TARGET: ours <= {target:.0f} µs per safe step (mean): {med['ours']:.1f} µs "
         f"-> {'met' if med['ours'] <= target else 'NOT met'}"
     )
     load_after = os.getloadavg()
