@@ -81,6 +81,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plantsim.config import ConfigError, to_dict
+from plantsim.errors import MPCError
 from plantsim.model import CasadiModel, ModelError
 from plantsim.objectives import ObjectiveConfig
 from plantsim.sets import Polytope
@@ -94,10 +95,6 @@ _ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # around it. They only keep IPOPT's trial points away from absurd values (exp(-E/(R T)) at
 # T <= 0); the constraints that matter are A x <= b.
 _STATE_BOX = (-5.0, 6.0)
-
-
-class MPCError(RuntimeError):
-    """The MPC found no input: IPOPT failed and no fallback was usable (the message says why)."""
 
 
 def _economic() -> ObjectiveConfig:

@@ -89,6 +89,7 @@ from numpy.typing import ArrayLike, NDArray
 from controllers.safety import CasadiPredictor, FMUModel, Verdict, _ScaledFacets, as_batch
 from plantsim import native
 from plantsim.cstr import CSTRParameters, cstr_jacobian
+from plantsim.errors import WorstCaseError
 from plantsim.invariance import (
     DP_A,
     DP_B,
@@ -125,10 +126,6 @@ __all__ = [
     "affine_enclosure",
     "affine_worst_case",
 ]
-
-
-class WorstCaseError(RuntimeError):
-    """The worst-case problem could not be solved (solver status not optimal)."""
 
 
 # ---------------------------------------------------------------------------------------------

@@ -69,7 +69,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plantsim import native
-from plantsim.errors import PlantsimError
+from plantsim.errors import GeneratedCodeError
 from plantsim.invariance import DP_A, DP_B, DP_E, CISConfig
 from plantsim.plants import intervals as iv
 from plantsim.plants.base import DerivedSensitivityModel
@@ -100,11 +100,6 @@ COMPILE_TIMEOUT_S = 300.0
 
 _TEMPLATES = ("_sound_intervals.h", "_sound_generic.h")
 _OP = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
-
-
-class GeneratedCodeError(PlantsimError, RuntimeError):
-    """The generated C code of a model is unavailable: no compiler, compiling or loading failed,
-    the model is not a derived one, or it was hidden by ``PLANTSIM_NATIVE_DISABLE``."""
 
 
 def applies(model: Any) -> bool:

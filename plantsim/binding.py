@@ -69,7 +69,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import BindingError
 from plantsim.spec import PlantSpec
 
 __all__ = [
@@ -85,10 +85,6 @@ __all__ = [
 
 INITIAL_STATE_ROUTES = ("start", "parameters")
 DISTURBANCE_MODES = ("absolute", "deviation")
-
-
-class BindingError(PlantsimError, ValueError):
-    """A binding is malformed, or does not fit the spec it is used with."""
 
 
 class FMUBindingWarning(UserWarning):

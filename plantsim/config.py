@@ -14,7 +14,7 @@ import types
 import typing
 from typing import Any, TypeVar
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import ConfigError
 
 __all__ = ["ConfigError", "from_dict", "to_dict", "replace_checked"]
 
@@ -24,10 +24,6 @@ MAX_SEED = 2**31 - 1
 """The largest seed a config takes (any field named ``seed`` or ``*_seed``): numpy's legacy
 seeding, which stable-baselines3 uses, takes ``< 2**32``; the margin leaves room for the run
 offsets ``seed + run``."""
-
-
-class ConfigError(PlantsimError, ValueError):
-    """A configuration value or key is not valid; the message names it and what is allowed."""
 
 
 def to_dict(cfg: Any) -> Any:
@@ -125,7 +121,7 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str | None = None) -> T
         >>> from_dict(C, {"stpes": 5})
         Traceback (most recent call last):
         ...
-        plantsim.config.ConfigError: unknown setting 'stpes' for C; valid settings: steps
+        plantsim.errors.ConfigError: unknown setting 'stpes' for C; valid settings: steps
     """
     where = where or cls.__name__
     if not isinstance(data, dict):

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
-from plantsim.errors import PlantsimError
+from plantsim.errors import SteadyStateError
 from plantsim.sets import Polytope
 from plantsim.spec import PlantSpec
 
@@ -48,10 +48,6 @@ __all__ = [
     "economic_steady_state",
     "plant_economic_steady_state",
 ]
-
-
-class SteadyStateError(PlantsimError, RuntimeError):
-    """No feasible steady state was found (e.g. the set contains none)."""
 
 
 @dataclass(frozen=True)

@@ -73,7 +73,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from plantsim import native
 from plantsim.cstr import CSTR_FMU_PARAMETERS, CSTR_SPEC, CSTRParameters
-from plantsim.errors import PlantsimError
+from plantsim.errors import FMUError
 from plantsim.plant import _slack, check_inside, check_vector
 from plantsim.spec import PlantSpec, SpecError
 
@@ -281,10 +281,6 @@ class _PyFMIFast:
 
 _FMI: Any = _fmi_fast if _fmi_fast is not None else _PyFMIFast
 """Who makes the FMI calls of the batch's steps and resets: the C extension or its transcription."""
-
-
-class FMUError(PlantsimError, RuntimeError):
-    """The FMU could not be loaded, or an FMI call did not return fmi2OK/fmi2Warning."""
 
 
 def cstr_fmu_path() -> Path:

@@ -17,7 +17,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import CorruptFileError, MissingFileError
 
 __all__ = [
     "CONTENT_FIELD",
@@ -39,14 +39,6 @@ __all__ = [
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
-
-
-class CorruptFileError(PlantsimError, ValueError):
-    """A result file exists but cannot be parsed (truncated, corrupt, or not what was expected)."""
-
-
-class MissingFileError(PlantsimError, FileNotFoundError):
-    """An input file does not exist; the message names every absolute path that was tried."""
 
 
 def _project_root() -> Path | None:

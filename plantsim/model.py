@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
-from plantsim.errors import PlantsimError
+from plantsim.errors import ModelError
 from plantsim.spec import PlantSpec, SpecError
 
 __all__ = [
@@ -45,10 +45,6 @@ SymbolicRHS = Callable[[Any, Any, Any], Any]
 """``(x, u, w) -> dx/dt`` on CasADi symbols (SX or MX) of shapes ``(n_x,1), (n_u,1), (n_w,1)``."""
 
 _MAX_CACHED_MAPS = 8
-
-
-class ModelError(PlantsimError, RuntimeError):
-    """The model could not be evaluated (integrator failure, steady state not found)."""
 
 
 @dataclass(frozen=True)

@@ -72,8 +72,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
+from plantsim.errors import ObjectiveError
 from plantsim.sets import Polytope
 from plantsim.spec import Box, PlantSpec
 
@@ -104,10 +104,6 @@ OBJECTIVES = ("regular", "set-point", "economic", "zone", "economic-zone")
 """Names accepted by :func:`make_objective`."""
 
 Array = NDArray[np.float64]
-
-
-class ObjectiveError(ConfigError):
-    """An objective is mis-specified or breaks ``min r1 > r2`` over the reward set."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from plantsim.errors import OutsideBoxError
 from plantsim.spec import Box, PlantSpec, SpecError
 
 __all__ = [
@@ -36,12 +37,6 @@ __all__ = [
 BOUND_TOL = 1e-9
 """How far past a bound a value may lie and still count as on it (rounding), as a fraction of
 the box's width in that coordinate (the same fraction of the bound's magnitude for a flat one)."""
-
-
-class OutsideBoxError(SpecError):
-    """A state given to ``reset`` is outside ``X``, an input outside ``U`` or a disturbance
-    outside ``W`` (and the plant or the call did not pass ``allow_outside=True``). A
-    :class:`~plantsim.spec.SpecError`, so a ``ValueError``."""
 
 
 def check_vector(

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from plantsim.cstr import CSTR_SPEC, CSTRParameters, cstr_jacobian, cstr_rhs
+from plantsim.errors import ReferenceSolverError
 from plantsim.io import write_csv_atomic, write_json_atomic
 from plantsim.spec import Box, PlantSpec
 
@@ -42,10 +43,6 @@ __all__ = [
 
 REFERENCE_COLUMNS = ("cA", "T", "Tc", "w_cAf", "w_Tf", "cA_next", "T_next")
 """Columns of the reference CSV: ``x`` (mol/L, K), ``u`` (K), ``w`` (mol/L, K), ``x_next``."""
-
-
-class ReferenceSolverError(RuntimeError):
-    """The reference integrator did not reach the end of the step."""
 
 
 def radau_step(

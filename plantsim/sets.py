@@ -26,18 +26,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import EmptySetError, PolytopeError
 from plantsim.spec import Box
 
 __all__ = ["Polytope", "PolytopeError", "EmptySetError"]
-
-
-class PolytopeError(PlantsimError, ValueError):
-    """A polytope is malformed (shapes, non-finite entries) or an operation does not apply to it."""
-
-
-class EmptySetError(PolytopeError):
-    """The operation needs a non-empty polytope (or one with volume) and got an empty one."""
 
 
 class Polytope:

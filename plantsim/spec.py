@@ -14,13 +14,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import SpecError
 
 __all__ = ["Box", "PlantSpec", "SpecError"]
-
-
-class SpecError(PlantsimError, ValueError):
-    """A value does not fit the plant specification (wrong shape, non-finite, out of range)."""
 
 
 @dataclass(frozen=True)

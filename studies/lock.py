@@ -25,7 +25,7 @@ from contextlib import AbstractContextManager, contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import FolderLockedError
 
 __all__ = ["LOCK_NAME", "FolderLockedError", "command_lock", "folder_lock", "lock_holder"]
 
@@ -34,10 +34,6 @@ LOCK_NAME = ".lock"
 
 _HELD: dict[Path, list[int]] = {}
 """Folders this process holds: ``[fd, depth]`` (the lock is reentrant within a process)."""
-
-
-class FolderLockedError(PlantsimError, RuntimeError):
-    """Another process holds the study folder's lock (the message names it)."""
 
 
 def lock_holder(path: str | os.PathLike[str]) -> dict[str, Any] | None:

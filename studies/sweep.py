@@ -59,7 +59,7 @@ import numpy as np
 from tqdm import tqdm
 
 from plantsim.config import ConfigError
-from plantsim.errors import PlantsimError
+from plantsim.errors import PlantsimError, TaskStateError
 from plantsim.io import (
     CorruptFileError,
     check_sealed,
@@ -282,10 +282,6 @@ _ARRAY_KINDS = frozenset("biuf")
 """Array dtypes a state may hold: booleans, integers, floats (never objects, strings, records)."""
 _STATE_ERRORS = (PlantsimError, ValueError, TypeError, KeyError, IndexError, AttributeError)
 """What a malformed state raises in a task's check (it is refused, never a crash)."""
-
-
-class TaskStateError(PlantsimError, ValueError):
-    """A saved task state is malformed, foreign or not what the task expects (it is ignored)."""
 
 
 def _encode_state(value: Any, arrays: dict[str, np.ndarray], where: str = "state") -> Any:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from plantsim.errors import OutsideSetError
 from plantsim.invariance.certificate import Certificate
 from plantsim.invariance.enclosures import Enclosures
 from plantsim.invariance.grid import Grid
@@ -14,12 +15,6 @@ from plantsim.sets import PolytopeError
 from plantsim.spec import SpecError
 
 __all__ = ["BackupTable", "OutsideSetError"]
-
-
-class OutsideSetError(SpecError):
-    """A state for which a certified input was asked is not in a cell of the backup table: it is
-    outside ``R`` (no certificate covers it). A :class:`~plantsim.spec.SpecError` (and so a
-    ``ValueError``) as before it had its own class."""
 
 
 @dataclass(frozen=True)

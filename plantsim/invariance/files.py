@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from plantsim.config import to_dict
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
-from plantsim.errors import PlantsimError
+from plantsim.errors import SetMismatchError
 from plantsim.invariance.backup import BackupTable
 from plantsim.invariance.certificate import Certificate, certify
 from plantsim.invariance.enclosures import Enclosures
@@ -52,10 +52,6 @@ __all__ = [
 
 FORMAT_VERSION = 1
 """Version of the set file format and of the algorithm; part of every hash."""
-
-
-class SetMismatchError(PlantsimError, ValueError):
-    """A set file belongs to another plant, parameter set, sampling time, disturbance or config."""
 
 
 def _canonical(obj: Any) -> str:

@@ -15,14 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plantsim.cstr import CSTR_SPEC, CSTRParameters, cstr_rhs
-from plantsim.errors import PlantsimError
+from plantsim.errors import ModelEvaluationError
 from plantsim.spec import PlantSpec
 
 __all__ = ["CSTREnclosureModel", "EnclosureModel", "JacobianBounds", "ModelEvaluationError"]
-
-
-class ModelEvaluationError(PlantsimError, RuntimeError):
-    """The model returned non-finite values where it must be defined (inside the state box)."""
 
 
 @dataclass(frozen=True)

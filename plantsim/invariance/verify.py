@@ -36,12 +36,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plantsim.config import ConfigError, from_dict
+from plantsim.errors import SetCertificateError
 from plantsim.invariance.certificate import _meeting_cells
 from plantsim.invariance.enclosures import pair_enclosures
 from plantsim.invariance.grid import Grid
 from plantsim.invariance.models import EnclosureModel
 from plantsim.invariance.settings import CISConfig
-from plantsim.io import CorruptFileError
 from plantsim.sets import Polytope
 from plantsim.spec import PlantSpec
 
@@ -52,12 +52,6 @@ __all__ = ["SetCertificateError", "Verification", "set_model", "verify_invariant
 
 INPUT_TOL = 1e-12
 """Rounding allowed when testing a table input against ``U``, as a fraction of ``U``'s width."""
-
-
-class SetCertificateError(CorruptFileError):
-    """A set file's certificate does not hold when re-run: a facet leaves ``X``, a cell meeting
-    ``R`` has no table input, or a cell's table input does not keep its successors in ``R``. A
-    :class:`~plantsim.io.CorruptFileError` (and so a ``ValueError``)."""
 
 
 @dataclass(frozen=True)

@@ -53,7 +53,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import PlantError
 from plantsim.plants.intervals import IntervalFunction
 from plantsim.spec import PlantSpec, SpecError
 
@@ -74,10 +74,6 @@ __all__ = [
 
 RHS = Callable[[Any, Any, Any, Any, Any], Sequence[Any]]
 """``rhs(x, u, w, p, m) -> sequence of n_x expressions`` (see the module docstring)."""
-
-
-class PlantError(PlantsimError, ValueError):
-    """A plant definition is malformed, or a name (plant, parameter) is unknown."""
 
 
 _MATH_NAMES = (

@@ -58,7 +58,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from plantsim.errors import PlantsimError
+from plantsim.errors import IntervalError
 
 __all__ = ["IntervalError", "IntervalFunction", "SUPPORTED_OPS", "TRANSCENDENTAL_ULPS"]
 
@@ -75,11 +75,6 @@ _TRIG_TOL = 1e-9  # periods; widens the test for an interior extremum (only make
 
 Interval = tuple[Any, Any]
 """``(lo, hi)``: numpy arrays of shape ``(n,)`` or float scalars (broadcast over the batch)."""
-
-
-class IntervalError(PlantsimError, ValueError):
-    """The expression graph cannot be evaluated in interval arithmetic (unsupported operation,
-    not an SX function) or the input boxes are malformed."""
 
 
 _OP_NAMES = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}

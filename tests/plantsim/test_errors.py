@@ -156,3 +156,33 @@ def test_cli_lets_a_bug_keep_its_traceback(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(cli, "_demo", bug)
     with pytest.raises(KeyError):
         cli.main(["demo"])
+
+
+def test_every_error_of_the_toolkit_is_defined_in_errors_py_on_plantsim_error() -> None:
+    """One module holds them all (the old homes import them): no error class is defined in any
+    other module of the package, and each one is a PlantsimError."""
+    import ast
+    from pathlib import Path
+
+    import plantsim.errors as errors
+
+    root = Path(errors.__file__).resolve().parent.parent
+    elsewhere = []
+    for pkg in ("plantsim", "controllers", "studies"):
+        for f in (root / pkg).rglob("*.py"):
+            if f.name == "errors.py" and f.parent.name == "plantsim":
+                continue
+            for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ClassDef) and node.name.endswith("Error"):
+                    elsewhere.append(f"{f.relative_to(root)}: {node.name}")
+    assert elsewhere == []
+    names = [n for n in errors.__all__ if n != "PlantsimError"]
+    assert len(names) >= 24
+    for n in names:
+        assert issubclass(getattr(errors, n), errors.PlantsimError), n
+    from controllers.mpc import MPCError
+    from controllers.robust import WorstCaseError
+    from plantsim.reference import ReferenceSolverError
+
+    for cls in (MPCError, WorstCaseError, ReferenceSolverError):  # once plain RuntimeErrors
+        assert issubclass(cls, errors.PlantsimError) and issubclass(cls, RuntimeError)
