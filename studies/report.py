@@ -1251,23 +1251,29 @@ class _Builder:
             if lo.ok:
                 walk(lo.data, lo.source.title)
         rows = []
-        by_fmu: dict[tuple[str, str], list[str]] = {}  # (path, recorded sha) -> studies
+        by_fmu: dict[str, tuple[list[str], list[str]]] = {}  # path -> (studies, recorded shas)
         for study, path, rec in found:
             if not path:  # an empty path field: the plant's own build, named elsewhere
                 continue
-            names = by_fmu.setdefault((path, str(rec) if rec else ""), [])
+            names, shas = by_fmu.setdefault(path, ([], []))
             if study not in names:
                 names.append(study)
-        for (path, rec), names in by_fmu.items():
+            if rec and str(rec) not in shas:
+                shas.append(str(rec))
+        for path, (names, shas) in by_fmu.items():
             now = _sha256(Path(path))
-            rows.append([", ".join(names), f"`{path}`", f"`{rec}`" if rec else NOT_RECORDED,
+            if len(shas) > 1:
+                self.problems.append(f"the results record {len(shas)} different SHA-256 for "
+                                     f"the FMU `{path}`: {', '.join(shas)}")  # fmt: skip
+            rows.append([", ".join(names), f"`{path}`",
+                         ", ".join(f"`{r}`" for r in shas) if shas else NOT_RECORDED,
                          f"`{now}`" if now else "file missing now"])  # fmt: skip
         blocks: list[Block] = []
         if rows:
             blocks.append(Table(["studies", "FMU (recorded path)", "SHA-256 recorded",
                                  "SHA-256 of the file now (computed by the report)"], rows,
                                 "The FMU each study named."))  # fmt: skip
-        if not rows or all(not r for (_, r) in by_fmu):
+        if not rows or all(not shas for _, shas in by_fmu.values()):
             try:
                 from plantsim.fmu_plant import cstr_fmu_path
 
