@@ -148,7 +148,7 @@ class ObjectivesConfig:
     trainer: str = "batched"
     """``"batched"``: all agents trained together in one process (one BatchedPPO, agent ``j`` on
     its own objective's env; :func:`train_objective_agents`); ``"sb3"``: one process per agent
-    (CISPPO; :func:`train_objective_agent`). The same algorithm (see README)."""
+    (CISPPO; :func:`train_objective_agent`). The same algorithm (see docs/results.md)."""
     plant: PlantConfig = field(default_factory=PlantConfig)
     """The plant (the paper's CSTR by default): it must have an economic stage cost
     (``PlantDefinition.economic``); the RCIS must be this plant's."""

@@ -127,7 +127,7 @@ class OfflineTrainingConfig:
     """Parallel training processes; 0 = one per core."""
     trainer: str = "batched"
     """``"batched"``: ``seeds_per_task`` seeds trained together in one process (BatchedPPO);
-    ``"sb3"``: one process per run (CISPPO). The same algorithm (see README)."""
+    ``"sb3"``: one process per run (CISPPO). The same algorithm (see docs/results.md)."""
     seeds_per_task: int = 10
     """With the batched trainer: seeds per sweep task (one process, one BatchedPPO)."""
     plant: PlantConfig = field(default_factory=PlantConfig)

@@ -10,7 +10,8 @@ mode instead of one per size. The runs train with ``trainer`` (``"batched"``: ``
 seeds of one mode together per process; ``"sb3"``: one process per run), as in
 :mod:`studies.offline_training`. A batched task keeps its whole training state at every checkpoint
 (``runs/.partial/``), so a killed run resumes from its last checkpoint and ends as if never
-stopped (``tests/studies/test_resume_group.py``); where the preset's time goes is in the README.
+stopped (``tests/studies/test_resume_group.py``); where the preset's time goes is in
+``docs/results.md``.
 
 Outputs in ``<out>/sampling-efficiency/<preset>/``: ``results.json`` (config, seeds, every
 per-run failure rate, the table), ``failure_rates.csv`` (per run, mode and size),
@@ -87,7 +88,8 @@ class SamplingEfficiencyConfig:
     """Parallel training processes; 0 = one per core."""
     trainer: str = "batched"
     """``"batched"``: ``seeds_per_task`` seeds of one mode trained together in one process
-    (BatchedPPO); ``"sb3"``: one process per run (CISPPO). The same algorithm (see README)."""
+    (BatchedPPO); ``"sb3"``: one process per run (CISPPO). The same algorithm (see
+    ``docs/results.md``)."""
     seeds_per_task: int = 10
     """With the batched trainer: seeds per sweep task (one process, one BatchedPPO)."""
     plant: PlantConfig = field(default_factory=PlantConfig)

@@ -360,15 +360,16 @@ def test_plant_config_binding_field_and_command_line(py_fmu: Path) -> None:
     assert plant_from_args(ap.parse_args([])).binding == ""
 
 
-def test_readme_byo_example_runs(py_fmu: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+def test_docs_byo_example_runs(py_fmu: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/plants.md's binding example gives what it says (tests/test_readme.py runs it too)."""
+    text = (ROOT / "docs" / "plants.md").read_text(encoding="utf-8")
     blocks = [b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "binding=" in b]
-    assert len(blocks) == 1, "the README has one Python example with a binding"
+    assert len(blocks) == 1, "docs/plants.md has one Python example with a binding"
     code = blocks[0].replace('"build/fmu/van_de_vusse_pythonfmu.fmu"', repr(str(py_fmu)))
     assert repr(str(py_fmu)) in code
     scope: dict[str, object] = {"__name__": "readme_byo"}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FMUBindingWarning)
-        exec(compile(code, "README.md", "exec"), scope)
+        exec(compile(code, "docs/plants.md", "exec"), scope)
     assert capsys.readouterr().out.strip() == "binding (k_AB) {'D': 'dilution_rate'}"
     assert scope["x"].shape == (2,)  # type: ignore[attr-defined]
