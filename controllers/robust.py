@@ -101,6 +101,7 @@ from plantsim.invariance import (
     growth_bound,
     matvec,
 )
+from plantsim.invariance.settings import enclosure_constants
 from plantsim.plant import Plant
 from plantsim.sets import Polytope
 from plantsim.spec import Box, PlantSpec, SpecError
@@ -516,8 +517,7 @@ def _c_model(
     """Pack the constants of :mod:`controllers._robust_fast` (the CSTR, the boxes, the enclosure
     settings, the scaled facets ``A x <= b``), computed with the numpy code's expressions."""
     p = params
-    X, W = spec.X, spec.W
-    scale = X.width
+    h, *rest = enclosure_constants(spec, config)
     floats = np.concatenate(
         [
             [
@@ -530,19 +530,10 @@ def _c_model(
                 p.UA / (p.V * p.rho * p.cp),
                 0.5 * p.E_R,
                 (0.5 - math.sqrt(3.0) / 6.0) * p.E_R,
-                spec.dt / config.substeps,
-                spec.dt,
             ],
-            scale,
-            X.lo - config.region_margin * scale,
-            X.hi + config.region_margin * scale,
-            config.pad_abs * scale,
-            W.center,
-            W.width / 2.0,
-            np.maximum(np.abs(W.lo), np.abs(W.hi)),
-            W.lo,
-            W.hi,
-            [config.pad_factor, config.jacobian_inflation, config.substeps, config.enclosure_tries],
+            h,
+            [spec.dt],
+            *rest,
         ]
     ).astype(np.float64)
     return _robust_fast.make(

@@ -71,6 +71,7 @@ from numpy.typing import ArrayLike, NDArray
 from plantsim import native
 from plantsim.errors import GeneratedCodeError
 from plantsim.invariance import DP_A, DP_B, DP_E, CISConfig
+from plantsim.invariance.settings import enclosure_constants
 from plantsim.plants import intervals as iv
 from plantsim.plants.base import DerivedSensitivityModel
 from plantsim.plants.intervals import IntervalError
@@ -99,7 +100,6 @@ DISABLE_NAME = "controllers.sound_codegen"
 COMPILE_TIMEOUT_S = 300.0
 
 _TEMPLATES = ("_sound_intervals.h", "_sound_generic.h")
-_OP = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
 
 
 def applies(model: Any) -> bool:
@@ -183,10 +183,11 @@ def _interval_c(f: ca.Function, name: str) -> tuple[str, int, int]:
     inputs' entries one after the other (column-major within each) and the outputs' dense
     entries one after the other, each output row-major.
 
-    Mirrors :meth:`IntervalFunction._compile` instruction by instruction (the constant-register
-    tracking picks the same operation) and :meth:`IntervalFunction.__call__` (NaN inputs and any
-    NaN gap of an output make every output of the box ``[-inf, inf]``; structural zeros ``[0,
-    0]``). Returns the source, the number of input entries and of output entries.
+    Takes the instructions as :func:`~plantsim.plants.intervals.decode` gives them to the numpy
+    code (the same operation per instruction) and mirrors :meth:`IntervalFunction.__call__`
+    (NaN inputs and any NaN gap of an output make every output of the box ``[-inf, inf]``;
+    structural zeros ``[0, 0]``). Returns the source, the number of input entries and of output
+    entries.
 
     Raises:
         IntervalError: an operation outside :data:`~plantsim.plants.intervals.SUPPORTED_OPS`.
@@ -209,67 +210,39 @@ def _interval_c(f: ca.Function, name: str) -> tuple[str, int, int]:
     n_out = k
     n_work = max(int(f.sz_w()), 1)
     body: list[str] = []
-    const: dict[int, float] = {}
-    for j in range(f.n_instructions()):
-        op = f.instruction_id(j)
-        ins = tuple(int(i) for i in f.instruction_input(j))
-        outs = tuple(int(i) for i in f.instruction_output(j))
-        if op == ca.OP_CONST:
-            value = float(f.instruction_constant(j))
-            body.append(f"L[{outs[0]}] = H[{outs[0]}] = {_lit(value)};")
-            const[outs[0]] = value
+    with_const = {
+        "mul_const": "iv_mul_const",
+        "add_const": "iv_add_const",
+        "const_sub": "iv_const_sub",
+        "const_div": "iv_const_div",
+        "div_by_const": "iv_div_by_const",
+    }
+    for kind, arg, o, ins in iv.decode(f):  # the numpy code's own decoding
+        if kind == "const":
+            body.append(f"L[{o}] = H[{o}] = {_lit(arg)};")
             continue
-        if op == ca.OP_INPUT:
-            off = in_off[ins[0]] + ins[1]
-            body.append(f"L[{outs[0]}] = il[{off}]; H[{outs[0]}] = ih[{off}];")
-            const.pop(outs[0], None)
+        if kind == "input":
+            off = in_off[arg[0]] + arg[1]
+            body.append(f"L[{o}] = il[{off}]; H[{o}] = ih[{off}];")
             continue
-        if op == ca.OP_OUTPUT:
-            d, r = out_idx[outs[0]][outs[1]], ins[0]
+        if kind == "output":
+            d, r = out_idx[arg[0]][arg[1]], ins[0]
             body.append(f"ol[{d}] = L[{r}]; oh[{d}] = H[{r}]; if (isnan(L[{r}] - H[{r}])) und = 1;")
             continue
-        o = outs[0]
-        if op == ca.OP_ASSIGN:
-            body.append(f"iv_copy(L[{ins[0]}], H[{ins[0]}], &L[{o}], &H[{o}]);")
-            if ins[0] in const:
-                const[o] = const[ins[0]]
-            else:
-                const.pop(o, None)
-            continue
-        ca_, cb = const.get(ins[0]), const.get(ins[1]) if len(ins) > 1 else None
         a1, out = f"L[{ins[0]}], H[{ins[0]}]", f"&L[{o}], &H[{o}]"
         a2 = f"L[{ins[1]}], H[{ins[1]}]" if len(ins) > 1 else ""
-        if op in _UNARY_C:
-            stmt = f"{_UNARY_C[op]}({a1}, {out});"
-        elif op == ca.OP_CONSTPOW:
-            stmt = f"iv_pow({a1}, {a2}, {out});" if cb is None else _const_pow_call(cb, ins[0], o)
-        elif op in _BINARY_C:
-            if op == ca.OP_MUL and cb is not None and ca_ is None:
-                stmt = f"iv_mul_const({_lit(cb)}, {a1}, {out});"
-            elif op == ca.OP_MUL and ca_ is not None and cb is None:
-                stmt = f"iv_mul_const({_lit(ca_)}, {a2}, {out});"
-            elif op == ca.OP_ADD and cb is not None and ca_ is None:
-                stmt = f"iv_add_const({_lit(cb)}, {a1}, {out});"
-            elif op == ca.OP_ADD and ca_ is not None and cb is None:
-                stmt = f"iv_add_const({_lit(ca_)}, {a2}, {out});"
-            elif op == ca.OP_SUB and cb is not None and ca_ is None:
-                stmt = f"iv_add_const({_lit(-cb)}, {a1}, {out});"
-            elif op == ca.OP_SUB and ca_ is not None and cb is None:
-                stmt = f"iv_const_sub({_lit(ca_)}, {a2}, {out});"
-            elif op == ca.OP_DIV and ca_ is not None and cb is None:
-                stmt = f"iv_const_div({_lit(ca_)}, {a2}, {out});"
-            elif op == ca.OP_DIV and cb is not None and ca_ is None:
-                stmt = f"iv_div_by_const({_lit(cb)}, {a1}, {out});"
-            else:
-                stmt = f"{_BINARY_C[op]}({a1}, {a2}, {out});"
+        if kind == "copy":
+            body.append(f"iv_copy({a1}, {out});")
+        elif kind == "unary":
+            body.append(f"{_UNARY_C[arg]}({a1}, {out});")
+        elif kind == "binary":
+            body.append(f"{_BINARY_C[arg]}({a1}, {a2}, {out});")
+        elif kind == "pow":
+            body.append(f"iv_pow({a1}, {a2}, {out});")
+        elif kind == "const_pow":
+            body.append(_const_pow_call(arg, ins[0], o))
         else:
-            opname = _OP.get(op, f"op code {op}")
-            raise IntervalError(
-                f"{f.name()!r}: CasADi operation {opname} (instruction {j}) is not supported "
-                f"by interval evaluation; supported: {', '.join(iv.SUPPORTED_OPS)}"
-            )
-        body.append(stmt)
-        const.pop(o, None)
+            body.append(f"{with_const[kind]}({_lit(arg)}, {a1}, {out});")
     lines = [
         f"/* {f.name()}: {f.n_instructions()} instructions */",
         f"static void {name}(const double *il, const double *ih, double *ol, double *oh) {{",
@@ -653,34 +626,13 @@ class SoundKernel:
         if widen not in WIDEN_CODES:
             raise SpecError(f"widen must be one of {', '.join(WIDEN_CODES)}, got {widen!r}")
         spec = generated.spec
-        X, W = spec.X, spec.W
+        W = spec.W
         if not np.all((W.lo <= 0.0) & (W.hi >= 0.0)):
             raise SpecError(f"the disturbance box must contain w = 0, got {W}")
         self.generated = generated
         self.spec = spec
-        scale = X.width
         self._params = np.ascontiguousarray(
-            np.concatenate(
-                [
-                    [spec.dt / config.substeps],
-                    scale,
-                    X.lo - config.region_margin * scale,
-                    X.hi + config.region_margin * scale,
-                    config.pad_abs * scale,
-                    W.center,
-                    W.width / 2.0,
-                    np.maximum(np.abs(W.lo), np.abs(W.hi)),
-                    W.lo,
-                    W.hi,
-                    [
-                        config.pad_factor,
-                        config.jacobian_inflation,
-                        config.substeps,
-                        config.enclosure_tries,
-                        WIDEN_CODES[widen],
-                    ],
-                ]
-            ),
+            np.concatenate([*enclosure_constants(spec, config), [WIDEN_CODES[widen]]]),
             dtype=np.float64,
         )
         if self._params.size != generated.lib.sc_n_params():

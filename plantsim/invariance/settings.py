@@ -5,10 +5,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from plantsim.config import ConfigError
 
-__all__ = ["CISConfig", "FitConfig"]
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from plantsim.spec import PlantSpec
+
+__all__ = ["CISConfig", "FitConfig", "enclosure_constants"]
 
 
 @dataclass(frozen=True)
@@ -91,3 +97,32 @@ class FitConfig:
             raise ConfigError(
                 "FitConfig.max_iterations must be >= 1, regrow_steps and recut_passes >= 0"
             )
+
+
+def enclosure_constants(spec: PlantSpec, config: CISConfig) -> list[NDArray]:
+    """The boxes and settings of a one-step enclosure in the order the C enclosures take them
+    (``controllers/_robust_fast.c``, ``controllers/_sound_generic.h``): the substep ``h``, the
+    scale (X's width), the region ``X`` widened by ``region_margin``, the absolute pad, ``W``'s
+    centre, half-width and largest magnitude, its bounds, then ``pad_factor``,
+    ``jacobian_inflation``, ``substeps`` and ``enclosure_tries`` — computed with the numpy
+    reference's own expressions, so the C and numpy codes see the same numbers."""
+    import numpy as np
+
+    X, W = spec.X, spec.W
+    scale = X.width
+    return [
+        np.array([spec.dt / config.substeps]),
+        scale,
+        X.lo - config.region_margin * scale,
+        X.hi + config.region_margin * scale,
+        config.pad_abs * scale,
+        W.center,
+        W.width / 2.0,
+        np.maximum(np.abs(W.lo), np.abs(W.hi)),
+        W.lo,
+        W.hi,
+        np.array(
+            [config.pad_factor, config.jacobian_inflation, config.substeps, config.enclosure_tries],
+            dtype=np.float64,
+        ),
+    ]

@@ -60,7 +60,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from plantsim.errors import IntervalError
 
-__all__ = ["IntervalError", "IntervalFunction", "SUPPORTED_OPS", "TRANSCENDENTAL_ULPS"]
+__all__ = [
+    "IntervalError",
+    "IntervalFunction",
+    "SUPPORTED_OPS",
+    "TRANSCENDENTAL_ULPS",
+    "decode",
+]
 
 TRANSCENDENTAL_ULPS = 4
 """Assumed bound, in ulps, of the error of the library functions (exp, log, sin, ...)."""
@@ -424,6 +430,101 @@ SUPPORTED_OPS: tuple[str, ...] = tuple(
 # ---------------------------------------------------------------------------------------------
 # Compiled function
 # ---------------------------------------------------------------------------------------------
+def _identity(x: Interval) -> Interval:
+    return x
+
+
+_WITH_CONSTANT: dict[str, Callable[[float], Callable[[Interval], Interval]]] = {
+    "mul_const": _mul_const,
+    "add_const": _add_const,
+    "const_sub": _const_sub,
+    "const_div": _const_div,
+    "div_by_const": _div_by_const,
+    "const_pow": _const_pow,
+}
+"""The operations with a constant operand, by :func:`decode`'s kind (the value is the constant)."""
+
+Instruction = tuple[str, Any, int, tuple[int, ...]]
+"""``(kind, arg, out_register, in_registers)``, see :func:`decode`."""
+
+
+def decode(f: ca.Function) -> list[Instruction]:
+    """The instructions of the SX function ``f``, as interval evaluation takes them (numpy here,
+    generated C in :mod:`controllers.sound_codegen`: one decoding for both).
+
+    Kinds: ``"const"`` (arg: the value), ``"input"`` (arg: ``(input, nonzero)``), ``"output"``
+    (arg: ``(output, nonzero)``; out is -1), ``"copy"``, ``"unary"`` and ``"binary"`` (arg: the
+    CasADi op code, a key of the supported unary / binary operations), ``"pow"`` (a power with a
+    variable exponent) and the operations with a constant operand of ``_WITH_CONSTANT``
+    (arg: the constant): registers that hold a compile-time constant are tracked (CasADi reuses
+    registers) so that products, sums, differences, quotients and powers with a constant take
+    cheaper exact-sign paths.
+
+    Raises:
+        IntervalError: an operation outside :data:`SUPPORTED_OPS` (named, with its instruction).
+    """
+    program: list[Instruction] = []
+    const: dict[int, float] = {}  # register -> constant value it holds right now
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        ins = tuple(int(i) for i in f.instruction_input(k))
+        outs = tuple(int(i) for i in f.instruction_output(k))
+        if op == ca.OP_CONST:
+            value = float(f.instruction_constant(k))
+            program.append(("const", value, outs[0], ()))
+            const[outs[0]] = value
+            continue
+        if op == ca.OP_INPUT:
+            program.append(("input", (ins[0], ins[1]), outs[0], ()))
+            const.pop(outs[0], None)
+            continue
+        if op == ca.OP_OUTPUT:
+            program.append(("output", (outs[0], outs[1]), -1, (ins[0],)))
+            continue
+        o = outs[0]
+        if op == ca.OP_ASSIGN:
+            program.append(("copy", None, o, (ins[0],)))
+            if ins[0] in const:
+                const[o] = const[ins[0]]
+            else:
+                const.pop(o, None)
+            continue
+        ca_, cb = const.get(ins[0]), const.get(ins[1]) if len(ins) > 1 else None
+        entry: Instruction
+        if op in _UNARY:
+            entry = ("unary", op, o, (ins[0],))
+        elif op == ca.OP_CONSTPOW:
+            entry = ("pow", None, o, ins[:2]) if cb is None else ("const_pow", cb, o, (ins[0],))
+        elif op in _BINARY:
+            if op == ca.OP_MUL and cb is not None and ca_ is None:
+                entry = ("mul_const", cb, o, (ins[0],))
+            elif op == ca.OP_MUL and ca_ is not None and cb is None:
+                entry = ("mul_const", ca_, o, (ins[1],))
+            elif op == ca.OP_ADD and cb is not None and ca_ is None:
+                entry = ("add_const", cb, o, (ins[0],))
+            elif op == ca.OP_ADD and ca_ is not None and cb is None:
+                entry = ("add_const", ca_, o, (ins[1],))
+            elif op == ca.OP_SUB and cb is not None and ca_ is None:
+                entry = ("add_const", -cb, o, (ins[0],))
+            elif op == ca.OP_SUB and ca_ is not None and cb is None:
+                entry = ("const_sub", ca_, o, (ins[1],))
+            elif op == ca.OP_DIV and ca_ is not None and cb is None:
+                entry = ("const_div", ca_, o, (ins[1],))
+            elif op == ca.OP_DIV and cb is not None and ca_ is None:
+                entry = ("div_by_const", cb, o, (ins[0],))
+            else:
+                entry = ("binary", op, o, ins[:2])
+        else:
+            name = _OP_NAMES.get(op, f"op code {op}")
+            raise IntervalError(
+                f"{f.name()!r}: CasADi operation {name} (instruction {k}) is not supported "
+                f"by interval evaluation; supported: {', '.join(SUPPORTED_OPS)}"
+            )
+        program.append(entry)
+        const.pop(o, None)
+    return program
+
+
 class IntervalFunction:
     """A CasADi SX function evaluated in interval arithmetic over batches of boxes.
 
@@ -475,75 +576,24 @@ class IntervalFunction:
 
     @staticmethod
     def _compile(f: ca.Function) -> list[tuple[str, Any, int, tuple[int, ...]]]:
-        """Translate the instructions into ``(kind, op, out_register, in_registers)``.
-
-        Kinds: ``"const"`` (op is the value), ``"input"`` (op is ``(input, nonzero)``),
-        ``"output"`` (op is ``(output, nonzero)``), ``"unary"``, ``"binary"``. Registers that hold
-        a compile-time constant are tracked (CasADi reuses registers) so that products, sums,
-        quotients and powers with a constant operand take cheaper exact-sign paths.
-        """
+        """:func:`decode`'s instructions bound to the numpy interval operations:
+        ``(kind, op, out_register, in_registers)`` with kind ``"const"`` (op is the value),
+        ``"input"``, ``"output"`` (op is ``(input or output, nonzero)``), ``"unary"`` or
+        ``"binary"`` (op is the function)."""
         program: list[tuple[str, Any, int, tuple[int, ...]]] = []
-        const: dict[int, float] = {}  # register -> constant value it holds right now
-        for k in range(f.n_instructions()):
-            op = f.instruction_id(k)
-            ins = tuple(int(i) for i in f.instruction_input(k))
-            outs = tuple(int(i) for i in f.instruction_output(k))
-            if op == ca.OP_CONST:
-                value = float(f.instruction_constant(k))
-                program.append(("const", value, outs[0], ()))
-                const[outs[0]] = value
-                continue
-            if op == ca.OP_INPUT:
-                program.append(("input", (ins[0], ins[1]), outs[0], ()))
-                const.pop(outs[0], None)
-                continue
-            if op == ca.OP_OUTPUT:
-                program.append(("output", (outs[0], outs[1]), -1, (ins[0],)))
-                continue
-            o = outs[0]
-            if op == ca.OP_ASSIGN:
-                program.append(("unary", lambda x: x, o, (ins[0],)))
-                if ins[0] in const:
-                    const[o] = const[ins[0]]
-                else:
-                    const.pop(o, None)
-                continue
-            ca_, cb = const.get(ins[0]), const.get(ins[1]) if len(ins) > 1 else None
-            entry: tuple[str, Any, int, tuple[int, ...]]
-            if op in _UNARY:
-                entry = ("unary", _UNARY[op], o, (ins[0],))
-            elif op == ca.OP_CONSTPOW:
-                if cb is None:
-                    entry = ("binary", _pow, o, ins[:2])
-                else:
-                    entry = ("unary", _const_pow(cb), o, (ins[0],))
-            elif op in _BINARY:
-                if op == ca.OP_MUL and cb is not None and ca_ is None:
-                    entry = ("unary", _mul_const(cb), o, (ins[0],))
-                elif op == ca.OP_MUL and ca_ is not None and cb is None:
-                    entry = ("unary", _mul_const(ca_), o, (ins[1],))
-                elif op == ca.OP_ADD and cb is not None and ca_ is None:
-                    entry = ("unary", _add_const(cb), o, (ins[0],))
-                elif op == ca.OP_ADD and ca_ is not None and cb is None:
-                    entry = ("unary", _add_const(ca_), o, (ins[1],))
-                elif op == ca.OP_SUB and cb is not None and ca_ is None:
-                    entry = ("unary", _add_const(-cb), o, (ins[0],))
-                elif op == ca.OP_SUB and ca_ is not None and cb is None:
-                    entry = ("unary", _const_sub(ca_), o, (ins[1],))
-                elif op == ca.OP_DIV and ca_ is not None and cb is None:
-                    entry = ("unary", _const_div(ca_), o, (ins[1],))
-                elif op == ca.OP_DIV and cb is not None and ca_ is None:
-                    entry = ("unary", _div_by_const(cb), o, (ins[0],))
-                else:
-                    entry = ("binary", _BINARY[op], o, ins[:2])
-            else:
-                name = _OP_NAMES.get(op, f"op code {op}")
-                raise IntervalError(
-                    f"{f.name()!r}: CasADi operation {name} (instruction {k}) is not supported "
-                    f"by interval evaluation; supported: {', '.join(SUPPORTED_OPS)}"
-                )
-            program.append(entry)
-            const.pop(o, None)
+        for kind, arg, o, ins in decode(f):
+            if kind in ("const", "input", "output"):
+                program.append((kind, arg, o, ins))
+            elif kind == "copy":
+                program.append(("unary", _identity, o, ins))
+            elif kind == "unary":
+                program.append(("unary", _UNARY[arg], o, ins))
+            elif kind == "binary":
+                program.append(("binary", _BINARY[arg], o, ins))
+            elif kind == "pow":
+                program.append(("binary", _pow, o, ins))
+            else:  # an operation with a constant operand
+                program.append(("unary", _WITH_CONSTANT[kind](arg), o, ins))
         return program
 
     def __call__(

@@ -266,3 +266,13 @@ def test_without_a_compiler_the_check_runs_numpy_and_says_why_once(
     monkeypatch.setenv("PLANTSIM_NATIVE_DISABLE", "controllers.sound_codegen")
     with pytest.raises(sg.GeneratedCodeError, match="hidden by PLANTSIM_NATIVE_DISABLE"):
         sg.compiled(vdv)
+
+
+def test_the_generated_code_has_a_c_operation_for_every_decoded_one() -> None:
+    """One decoding (plantsim.plants.intervals.decode) feeds numpy and C: every operation it can
+    hand over has its C form, so no supported graph fails only in the generated backend."""
+    from controllers import sound_codegen as sc
+    from plantsim.plants import intervals as iv
+
+    assert set(sc._UNARY_C) == set(iv._UNARY)
+    assert set(sc._BINARY_C) == set(iv._BINARY)
