@@ -87,7 +87,6 @@ __all__ = [
     "SupervisorStats",
     "SOURCES",
     "REASONS",
-    "decision_columns",
 ]
 
 SOURCES = ("agent", "retrained", "backup_controller", "backup_table", "outside")
@@ -799,16 +798,3 @@ class _Memory:
 
 _DRAWS = 256
 """Reservoir draws made per call (see :class:`_Memory`)."""
-
-
-def decision_columns(decisions: list[Decision]) -> dict[str, Any]:
-    """Decisions as columns (arrays) for CSV/NPZ output and counting."""
-    return {
-        "source": [d.source for d in decisions],
-        "tries": np.array([d.tries for d in decisions], dtype=np.int64),
-        "updates": np.array([d.updates for d in decisions], dtype=np.int64),
-        "margin": np.array([d.margin for d in decisions]),
-        "reason": [d.reason for d in decisions],
-        "rejected": ["; ".join(f"{w}: {y}" for w, y in d.rejected) for d in decisions],
-        "seconds": np.array([d.seconds for d in decisions]),
-    }

@@ -25,7 +25,6 @@ __all__ = [
     "WorstCase",
     "WorstCaseConfig",
     "WorstCaseDisturbance",
-    "ZeroDisturbance",
 ]
 
 
@@ -38,17 +37,6 @@ class UniformDisturbance:
     def __call__(self, k: int, x: NDArray[np.float64], rng: np.random.Generator) -> NDArray:
         """A fresh sample of ``W``, shape ``(n_w,)``."""
         return rng.uniform(self.W.lo, self.W.hi)
-
-
-@dataclass(frozen=True)
-class ZeroDisturbance:
-    """Nominal operation, ``w_k = 0``."""
-
-    n_w: int
-
-    def __call__(self, k: int, x: NDArray[np.float64], rng: np.random.Generator) -> NDArray:
-        """Zeros, shape ``(n_w,)``."""
-        return np.zeros(self.n_w)
 
 
 class AdversarialDisturbance:

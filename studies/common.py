@@ -60,7 +60,6 @@ __all__ = [
     "config_from_args",
     "config_from_file",
     "sample_std",
-    "cstr_provenance",
     "file_digest",
     "load_certified_set",
     "load_preset",
@@ -247,12 +246,6 @@ def plant_changes(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
         if not getattr(args, "set_file", None) and hasattr(cfg, "set_file"):
             changes["set_file"] = str(root / "sets" / Path(cfg.set_file).name)
     return changes
-
-
-def cstr_provenance() -> dict[str, Any]:
-    """Provenance of the paper's CSTR on its FMU, for the studies that run on it only (the
-    robust checks, the timing study and the economic objectives are the CSTR's)."""
-    return resolve_plant().provenance()
 
 
 # -- the checks every study config makes ----------------------------------------------------------

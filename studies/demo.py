@@ -43,7 +43,7 @@ class DemoConfig:
             T (K))``); empty: the plant's defaults (:func:`default_initial_states`).
         steps: sampling periods per run (CSTR: dt = 0.1 min, so 50 steps = 5 min).
         lqr: weights and operating point of the LQR; None: the plant's defaults
-            (:func:`default_lqr`).
+            (:func:`controllers.lqr.default_lqr_config`).
         plant: the plant (FMU and model alike).
         out_dir: folder for the results.
     """
@@ -85,11 +85,6 @@ def default_initial_states(spec: PlantSpec) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in p) for p in pts)
 
 
-def default_lqr(spec: PlantSpec) -> LQRConfig:
-    """The plant's LQR settings (:func:`controllers.lqr.default_lqr_config`)."""
-    return default_lqr_config(spec)
-
-
 def main(config: DemoConfig | None = None) -> Path:
     """Run the demo and return the results folder."""
     cfg = config or DemoConfig()
@@ -98,7 +93,7 @@ def main(config: DemoConfig | None = None) -> Path:
     rp = resolve_plant(cfg.plant)
     spec = rp.spec
     model = rp.model()
-    lqr = LQRController(model, cfg.lqr or default_lqr(spec))
+    lqr = LQRController(model, cfg.lqr or default_lqr_config(spec))
     if not spec.X.contains(lqr.x_s):
         raise ConfigError(
             f"the LQR's operating point {lqr.x_s.tolist()} is outside X; set lqr.operating_point"

@@ -408,12 +408,8 @@ class _Fixed:
 
 
 def _key_config(cfg: ObjectivesConfig) -> dict[str, Any]:
-    """The config in the online runs' resume keys (without the plant for the paper's CSTR, so
-    runs made before the plant option stay valid)."""
-    d = to_dict(cfg)
-    if cfg.plant.is_default:
-        d.pop("plant")
-    return d
+    """The config in the online runs' resume keys."""
+    return to_dict(cfg)
 
 
 def _economic_optimum(rp: ResolvedPlant, Rr: Any) -> Any:

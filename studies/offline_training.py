@@ -84,19 +84,6 @@ __all__ = [
     "train_and_evaluate_group",
 ]
 
-# Re-exports kept for compatibility: these moved to studies.common (the plumbing every study
-# shares), import them from there. _array_digest is the old name of array_digest.
-from studies.common import (  # noqa: E402, F401
-    PRESETS,
-    TRAINERS,
-    add_backend_arguments,
-    add_common_arguments,
-    config_from_args,
-    load_preset,
-)
-
-_array_digest = array_digest
-
 STUDY = "offline-training"
 # Paper Table 2: failure rate (%) of the 20 with-CIS runs after 10,000 episodes (mean 8.42).
 PAPER_TABLE_2 = PAPER["table2.runs"].value

@@ -421,8 +421,6 @@ def _arm_key_config(cfg: OnlineRobustConfig) -> dict[str, Any]:
     d = to_dict(cfg)
     for name in _NOT_IN_ARM_KEY:
         d.pop(name)
-    if cfg.plant.is_default:  # the keys of runs made before the plant option stay valid
-        d.pop("plant")
     return d
 
 

@@ -75,10 +75,6 @@ from studies.runner import Trajectory, run_closed_loop
 
 __all__ = ["OnlineStabilityConfig", "PAPER", "add_cli", "main", "run_online"]
 
-# load_certified_set (imported above) moved to studies.common; importing it from here is kept
-# for compatibility, as is _digest, the old name of studies.common.array_digest.
-_digest = array_digest
-
 STUDY = "online-stability"
 PAPER = {
     "episodes": 10_000,

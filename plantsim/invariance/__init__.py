@@ -99,16 +99,9 @@ Modules (everything is importable from :mod:`plantsim.invariance` itself):
 from __future__ import annotations
 
 from plantsim.invariance.backup import BackupTable, OutsideSetError
-from plantsim.invariance.certificate import Certificate, _meeting_cells, certify
+from plantsim.invariance.certificate import Certificate, certify
 from plantsim.invariance.compute import compute_invariant_set
 from plantsim.invariance.enclosures import (
-    _DP_A,
-    _DP_B,
-    _DP_C,
-    _DP_E,
-    _MAX_SQUARINGS,
-    _TAYLOR_ORDER,
-    _WIDEN0,
     DP_A,
     DP_B,
     DP_C,
@@ -117,10 +110,6 @@ from plantsim.invariance.enclosures import (
     TAYLOR_ORDER,
     WIDEN0,
     Enclosures,
-    _growth,
-    _matmul,
-    _matvec,
-    _substep,
     growth_bound,
     matmul,
     matvec,
@@ -130,9 +119,6 @@ from plantsim.invariance.files import (
     FORMAT_VERSION,
     InvariantSet,
     SetMismatchError,
-    _canonical,
-    _hashable,
-    _spec_from_dict,
     config_hash,
     load_invariant_set,
     load_set,
@@ -140,9 +126,6 @@ from plantsim.invariance.files import (
 )
 from plantsim.invariance.fixed_point import (
     CellSets,
-    _index_rectangles,
-    _prefix_sum,
-    _rect_count,
     compute_cells,
     inner_fixed_point,
     outer_fixed_point,
@@ -158,9 +141,6 @@ from plantsim.invariance.models import (
 )
 from plantsim.invariance.polytope_fit import (
     FitResult,
-    _clip_polygon,
-    _clipped_areas,
-    _cover_cuts,
     fit_polytope,
 )
 from plantsim.invariance.settings import CISConfig, FitConfig
@@ -208,28 +188,3 @@ __all__ = [
     "rect_count",
     "successor_enclosures",
 ]
-
-# Private names of the one-file module, kept importable (``from plantsim.invariance import _x``).
-_PRIVATE_ALIASES = (
-    _DP_A,
-    _DP_B,
-    _DP_C,
-    _DP_E,
-    _MAX_SQUARINGS,
-    _TAYLOR_ORDER,
-    _WIDEN0,
-    _canonical,
-    _clip_polygon,
-    _clipped_areas,
-    _cover_cuts,
-    _growth,
-    _hashable,
-    _index_rectangles,
-    _matmul,
-    _matvec,
-    _meeting_cells,
-    _prefix_sum,
-    _rect_count,
-    _spec_from_dict,
-    _substep,
-)

@@ -444,9 +444,3 @@ def _substep(
     ok = accepted & ~too_big
     ok &= np.all(np.isfinite(z_new) & np.isfinite(r_new) & np.isfinite(f_new), axis=1)
     return ok, z_new, r_new, f_new
-
-
-# The names these had when the module was one file (controllers/robust.py imports them).
-_DP_C, _DP_A, _DP_B, _DP_E = DP_C, DP_A, DP_B, DP_E
-_TAYLOR_ORDER, _MAX_SQUARINGS, _WIDEN0 = TAYLOR_ORDER, MAX_SQUARINGS, WIDEN0
-_matvec, _matmul, _growth = matvec, matmul, growth_bound

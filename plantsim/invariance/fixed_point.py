@@ -236,7 +236,3 @@ def compute_cells(
         robust=robust,
         stats=stats,
     )
-
-
-# The names these had when the module was one file.
-_prefix_sum, _rect_count = prefix_sum, rect_count

@@ -21,7 +21,7 @@ from controllers.safety import (
     as_batch,
     scaled_margin,
 )
-from controllers.supervisor import SafetySupervisor, SupervisorConfig, decision_columns
+from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv, EnvConfig
@@ -581,7 +581,7 @@ def test_closed_loop_with_malformed_proposals_never_leaves_R(cis, check, kind) -
     assert np.all((traj.u_applied >= U_LO) & (traj.u_applied <= U_HI))
     spy.assert_only_valid_inputs()
     assert sup.stats.refused_inputs == 2 * 15  # the proposal and the retrained one, every step
-    assert all(c.startswith("agent: ") for c in decision_columns(list(traj.decisions))["rejected"])
+    assert all(d.rejected and d.rejected[0][0] == "agent" for d in traj.decisions)
 
 
 BAD_CONTROLLER = {

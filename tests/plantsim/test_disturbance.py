@@ -14,7 +14,6 @@ from plantsim.disturbance import (
     UniformDisturbance,
     WorstCaseConfig,
     WorstCaseDisturbance,
-    ZeroDisturbance,
 )
 from plantsim.fmu_plant import cstr_batch, cstr_plant
 from plantsim.sets import Polytope
@@ -170,11 +169,10 @@ def test_bad_settings_are_refused() -> None:
         WorstCaseDisturbance(cstr_batch, Box((0.0,) * 3, (1.0,) * 3), _margin)
 
 
-def test_uniform_and_zero_disturbances() -> None:
+def test_uniform_disturbance() -> None:
     W = CSTR_SPEC.W
     w = UniformDisturbance(W)(0, np.zeros(2), np.random.default_rng(0))
     assert w.shape == (2,) and W.contains(w)
-    assert np.array_equal(ZeroDisturbance(2)(0, np.zeros(2), np.random.default_rng(0)), [0, 0])
 
 
 def test_at_the_repro_case_the_plants_worst_w_leaves_the_rcis_the_closed_form_accepts() -> None:

@@ -27,13 +27,13 @@ from plantsim.invariance import (
     JacobianBounds,
     ModelEvaluationError,
     SetMismatchError,
-    _prefix_sum,
-    _rect_count,
     certify,
     compute_cells,
     compute_invariant_set,
     input_grid,
     load_set,
+    prefix_sum,
+    rect_count,
     successor_enclosures,
 )
 from plantsim.io import CorruptFileError
@@ -138,16 +138,16 @@ def test_cstr_jacobian_bounds_contain_sampled_jacobians(model: CSTREnclosureMode
 def test_prefix_sum_counts_match_brute_force() -> None:
     rng = np.random.default_rng(2)
     mask = rng.uniform(size=(9, 7)) < 0.3
-    S = _prefix_sum(mask)
+    S = prefix_sum(mask)
     lo = np.column_stack([rng.integers(0, 9, 40), rng.integers(0, 7, 40)])
     hi = np.minimum(lo + rng.integers(0, 4, (40, 2)), [8, 6])
-    got = _rect_count(S, lo, hi)
+    got = rect_count(S, lo, hi)
     want = [mask[a : c + 1, b : d + 1].sum() for (a, b), (c, d) in zip(lo, hi, strict=True)]
     np.testing.assert_array_equal(got, want)
     mask3 = rng.uniform(size=(4, 5, 6)) < 0.5
-    S3 = _prefix_sum(mask3)
+    S3 = prefix_sum(mask3)
     assert (
-        _rect_count(S3, np.array([[1, 0, 2]]), np.array([[3, 4, 4]]))[0] == mask3[1:4, :, 2:5].sum()
+        rect_count(S3, np.array([[1, 0, 2]]), np.array([[3, 4, 4]]))[0] == mask3[1:4, :, 2:5].sum()
     )
 
 

@@ -1,65 +1,15 @@
-"""plantsim.invariance as a package: every name of the former one-file module still imports from
-``plantsim.invariance``, the old private names are the new public objects, and the set hashes
-are the ones the one-file module computed."""
+"""plantsim.invariance as a package: its public names import, and the set hashes are the ones
+the one-file module computed (set files written before the split stay valid)."""
 
 from __future__ import annotations
 
-import importlib
-
-import pytest
-
 import plantsim.invariance as inv
 from plantsim.cstr import CSTR_SPEC
-
-# every top-level definition of the former plantsim/invariance.py
-FORMER_NAMES = [
-    "FORMAT_VERSION", "ModelEvaluationError", "SetMismatchError", "JacobianBounds",
-    "EnclosureModel", "CSTREnclosureModel", "CISConfig", "FitConfig", "Grid", "input_grid",
-    "input_halfwidth", "_DP_C", "_DP_A", "_DP_B", "_DP_E", "_TAYLOR_ORDER", "_MAX_SQUARINGS",
-    "_WIDEN0", "Enclosures", "_matvec", "_matmul", "_growth", "successor_enclosures", "_substep",
-    "_prefix_sum", "_rect_count", "_index_rectangles", "inner_fixed_point", "outer_fixed_point",
-    "CellSets", "compute_cells", "Certificate", "_meeting_cells", "certify", "_clipped_areas",
-    "_clip_polygon", "_cover_cuts", "FitResult", "fit_polytope", "BackupTable", "_canonical",
-    "model_hash", "config_hash", "InvariantSet", "_hashable", "_spec_from_dict",
-    "load_invariant_set", "compute_invariant_set", "load_set",
-]  # fmt: skip
-
-
-@pytest.mark.parametrize("name", FORMER_NAMES)
-def test_former_names_import_from_the_package(name: str) -> None:
-    exec(f"from plantsim.invariance import {name}", {})
 
 
 def test_all_is_importable() -> None:
     for name in inv.__all__:
         assert hasattr(inv, name), name
-
-
-@pytest.mark.parametrize(
-    ("old", "new", "module"),
-    [
-        ("_DP_A", "DP_A", "enclosures"),
-        ("_DP_B", "DP_B", "enclosures"),
-        ("_DP_C", "DP_C", "enclosures"),
-        ("_DP_E", "DP_E", "enclosures"),
-        ("_WIDEN0", "WIDEN0", "enclosures"),
-        ("_TAYLOR_ORDER", "TAYLOR_ORDER", "enclosures"),
-        ("_MAX_SQUARINGS", "MAX_SQUARINGS", "enclosures"),
-        ("_matvec", "matvec", "enclosures"),
-        ("_matmul", "matmul", "enclosures"),
-        ("_growth", "growth_bound", "enclosures"),
-        ("_prefix_sum", "prefix_sum", "fixed_point"),
-        ("_rect_count", "rect_count", "fixed_point"),
-    ],
-)
-def test_old_private_names_alias_the_public_ones(old: str, new: str, module: str) -> None:
-    mod = importlib.import_module(f"plantsim.invariance.{module}")
-    assert getattr(inv, old) is getattr(mod, new) is getattr(inv, new)
-
-
-def test_robust_check_imports_what_it_used_to() -> None:
-    robust = importlib.import_module("controllers.robust")
-    assert robust is not None
 
 
 def test_hashes_are_those_of_the_one_file_module() -> None:

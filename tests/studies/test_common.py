@@ -30,50 +30,6 @@ from studies.common import (
 from studies.evaluation import EvalConfig, load_test_states
 from tests.standins import band_polytope
 
-MOVED = {
-    "studies.offline_training": (
-        "PRESETS",
-        "TRAINERS",
-        "add_backend_arguments",
-        "add_common_arguments",
-        "check_study_basics",
-        "check_trainer",
-        "config_from_args",
-        "load_preset",
-        "load_safe_set",
-        "prepare_test_states",
-        "register_study",
-    ),
-    "studies.online_stability": ("PRESETS", "check_study_basics", "load_certified_set"),
-}
-"""What moved to (or was already in) studies.common, by the module it used to be imported from."""
-
-
-def test_shared_plumbing_lives_in_common_and_the_old_paths_give_the_same_objects() -> None:
-    import importlib
-
-    for module, names in MOVED.items():
-        old = importlib.import_module(module)
-        for name in names:
-            ours = getattr(common, name)
-            assert getattr(old, name) is ours, f"{module}.{name}"
-            if callable(ours):
-                assert ours.__module__ == "studies.common", name
-            assert name in common.__all__
-    from studies import offline_training, online_stability
-
-    assert offline_training._array_digest is online_stability._digest is array_digest
-
-
-def test_the_studies_that_import_the_old_paths_still_import() -> None:
-    # online_robust, timing and objectives import the moved names from their old modules
-    from studies import objectives, online_robust, timing
-
-    assert online_robust.load_certified_set is load_certified_set
-    assert online_robust.prepare_test_states is prepare_test_states
-    assert timing.check_study_basics is objectives.check_study_basics is check_study_basics
-    assert objectives.add_backend_arguments is common.add_backend_arguments
-
 
 def _fixture_set(path: Path, plant: str = "cstr") -> Path:
     write_json_atomic(
