@@ -66,11 +66,9 @@ static void unpack(const double *p, Cfg *m) {
 }
 
 /* ---- the model's bounds over a box -------------------------------------------------------- */
-/* DerivedEnclosureModel.jacobian_bounds with the enclosure's inflation (affine_enclosure's
- * bounds()): jlo, jhi, jabs and |dF/dw| (1 + infl) */
-static void bounds(const Cfg *m, const double lo[NX], const double hi[NX], const double u[NU],
-                   double jlo[NX][NX], double jhi[NX][NX], double jabs[NX][NX], double jw[NX][NW]) {
-    double il[N_IN], ih[N_IN], ol[N_JAC], oh[N_JAC];
+/* The interval functions' inputs for the box lo..hi of x, the point u and all of W */
+static void box_inputs(const Cfg *m, const double lo[NX], const double hi[NX], const double u[NU],
+                       double il[N_IN], double ih[N_IN]) {
     for (int i = 0; i < NX; i++) {
         il[i] = lo[i];
         ih[i] = hi[i];
@@ -80,6 +78,14 @@ static void bounds(const Cfg *m, const double lo[NX], const double hi[NX], const
         il[NX + NU + i] = m->W_lo[i];
         ih[NX + NU + i] = m->W_hi[i];
     }
+}
+
+/* DerivedEnclosureModel.jacobian_bounds with the enclosure's inflation (affine_enclosure's
+ * bounds()): jlo, jhi, jabs and |dF/dw| (1 + infl) */
+static void bounds(const Cfg *m, const double lo[NX], const double hi[NX], const double u[NU],
+                   double jlo[NX][NX], double jhi[NX][NX], double jabs[NX][NX], double jw[NX][NW]) {
+    double il[N_IN], ih[N_IN], ol[N_JAC], oh[N_JAC];
+    box_inputs(m, lo, hi, u, il, ih);
     iv_jac(il, ih, ol, oh);
     for (int i = 0; i < NX; i++)
         for (int j = 0; j < NX; j++) {
@@ -100,15 +106,7 @@ static void bounds(const Cfg *m, const double lo[NX], const double hi[NX], const
 static void second(const Cfg *m, const double lo[NX], const double hi[NX], const double u[NU],
                    double dJw[NX][NW], double Hx[NX][NX][NX], double Hw[NX][NX][NW]) {
     double il[N_IN], ih[N_IN], ol[N_ISO], oh[N_ISO];
-    for (int i = 0; i < NX; i++) {
-        il[i] = lo[i];
-        ih[i] = hi[i];
-    }
-    for (int i = 0; i < NU; i++) il[NX + i] = ih[NX + i] = u[i];
-    for (int i = 0; i < NW; i++) {
-        il[NX + NU + i] = m->W_lo[i];
-        ih[NX + NU + i] = m->W_hi[i];
-    }
+    box_inputs(m, lo, hi, u, il, ih);
     iv_iso(il, ih, ol, oh);
     int k = 0;
     for (int i = 0; i < NX; i++)
