@@ -13,14 +13,16 @@ invariant sets (``plantsim.invariance``) give the guarantees.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plantsim.config import ConfigError
-from plantsim.model import CasadiModel
 from plantsim.spec import PlantSpec
+
+if TYPE_CHECKING:
+    from plantsim.model import CasadiModel
 
 __all__ = ["LQRConfig", "LQRController", "default_lqr_config"]
 
@@ -93,6 +95,8 @@ class LQRController:
         Ad, Bd, _ = model.jacobians(self.x_s, self.u_s)
         Q = np.diag(1.0 / np.asarray(self.config.state_scale) ** 2)
         R = np.diag(1.0 / np.asarray(self.config.input_scale) ** 2)
+        import control  # python-control: imported when an LQR is designed
+
         K, _, poles = control.dlqr(Ad, Bd, Q, R)
         self.K = np.asarray(K, dtype=np.float64)
         self.closed_loop_poles = np.asarray(poles)

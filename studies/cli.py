@@ -12,14 +12,14 @@
     plantsim report [...]
     plantsim --help
 
-Each study module registers its own sub-command (its ``add_cli(subparsers)``); unknown arguments
-are an error naming them. Sub-commands are registered **lazily**: the tables :data:`COMMANDS` and
-:data:`STUDIES` hold each command's name, module and help line, and a module (with its torch,
-SB3, CasADi imports) is imported only when its command is parsed. So ``plantsim --help`` and
-``plantsim study --help`` import no study module, and ``plantsim study timing ...`` imports only
-``studies.timing``. A new command is one row in a table plus ``add_cli`` in its module; the test
-``tests/studies/test_cli.py`` checks every row's help line against what its ``add_cli``
-registers.
+The studies come from the study registry (:mod:`studies.study`): each ``plantsim study <name>``
+is a :class:`~studies.study.Study` subclass, and its options are derived from its config
+dataclass (:mod:`studies.flags`). The other commands (``sets``, ``run-all``, ``report``) are the
+rows of :data:`COMMANDS`, each registered by its module's ``add_cli(subparsers)``. Unknown
+arguments are an error naming them. Sub-commands are registered **lazily**: a module is imported
+only when its command is parsed, so ``plantsim --help`` and ``plantsim study --help`` import no
+study module, and ``plantsim study timing ...`` imports only ``studies.timing`` (whose heavy
+libraries are imported when it runs).
 
 A study command holds its results folder's lock while it runs (:mod:`studies.lock`): a second
 run on the same folder ends at once with one line naming the process that holds it (exit status
@@ -38,15 +38,18 @@ import argparse
 import importlib
 import importlib.util
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from plantsim import __version__
 from plantsim.errors import PlantsimError
+from studies.study import StudyEntry, study_entries
 
-__all__ = ["COMMANDS", "STUDIES", "build_parser", "main"]
+__all__ = ["COMMANDS", "build_parser", "main"]
 
 COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("demo", "studies.demo", "saturated LQR on a plant's FMU from a few initial states"),
     ("sets", "studies.sets_study", "invariant sets: CIS / RCIS of a plant"),
     (
         "run-all",
@@ -55,38 +58,9 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ),
     ("report", "studies.report", "one report of every study's results (tables, figures)"),
 )
-"""Top-level commands besides ``demo``: ``(name, module, help)``; ``module.add_cli(subparsers)``
-registers ``name``. A row whose module does not exist (yet) is left out."""
-
-STUDIES: tuple[tuple[str, str, str], ...] = (
-    (
-        "offline-training",
-        "studies.offline_training",
-        "train PPO with the CIS; training curves (Fig. 4) and failure rates (Table 2)",
-    ),
-    (
-        "sampling-efficiency",
-        "studies.sampling_efficiency",
-        "failure rate with vs without the CIS at growing dataset sizes (Table 3)",
-    ),
-    (
-        "online-stability",
-        "studies.online_stability",
-        "Safety Supervisor online: exits from R, retraining, Figs. 5-6",
-    ),
-    (
-        "online-robust",
-        "studies.online_robust",
-        "worst-case vs nominal checks under disturbance: exits from R_r (Sec. 6.2)",
-    ),
-    ("timing", "studies.timing", "cost of each safety check and update (Sec. 6.3)"),
-    (
-        "objectives",
-        "studies.objectives",
-        "economic / zone objectives, Table 4, Fig. 9, economic MPC baseline",
-    ),
-)
-"""Sub-commands of ``plantsim study``: ``(name, module, help)``."""
+"""The top-level commands besides ``study``: ``(name, module, help)``;
+``module.add_cli(subparsers)`` registers ``name``. A row whose module does not exist is left
+out."""
 
 
 class _LazySubParsers(argparse._SubParsersAction):  # type: ignore[type-arg]
@@ -99,25 +73,25 @@ class _LazySubParsers(argparse._SubParsersAction):  # type: ignore[type-arg]
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self._lazy: dict[str, str] = {}
+        self._lazy: dict[str, Callable[[Any], Any]] = {}
 
-    def add_lazy(self, name: str, module: str, help: str) -> None:
-        """List ``name`` (with ``help``); ``module.add_cli(subparsers)`` registers it when used."""
+    def add_lazy(self, name: str, register: Callable[[Any], Any], help: str) -> None:
+        """List ``name`` (with ``help``); ``register(subparsers)`` registers it when used."""
         self.add_parser(name, help=help, add_help=False)
-        self._lazy[name] = module
+        self._lazy[name] = register
 
     def load(self, name: str) -> None:
         """Import the module of a lazy command and let it register the real parser."""
-        module = self._lazy.pop(name, None)
-        if module is None:
+        register = self._lazy.pop(name, None)
+        if register is None:
             return
         # drop the placeholder (parser and help line), keep the help line's position
         del self._name_parser_map[name]
         pos = next(i for i, a in enumerate(self._choices_actions) if a.dest == name)
         del self._choices_actions[pos]
-        importlib.import_module(module).add_cli(self)
+        register(self)
         if name not in self._name_parser_map:
-            raise RuntimeError(f"{module}.add_cli did not register the command {name!r}")
+            raise RuntimeError(f"{register} did not register the command {name!r}")
         new = next(i for i, a in enumerate(self._choices_actions) if a.dest == name)
         self._choices_actions.insert(pos, self._choices_actions.pop(new))
 
@@ -139,59 +113,41 @@ class _LazySubParsers(argparse._SubParsersAction):  # type: ignore[type-arg]
 
 
 class _StudyParsers(_LazySubParsers):
-    """The sub-parsers of ``plantsim study``: every study command also gets ``--wait`` and a
-    ``config_of`` default (its module's ``config_from_args``, unless its parser set one), which
-    :func:`main` uses to hold the study folder's lock while the command runs
-    (:mod:`studies.lock`)."""
+    """The sub-parsers of ``plantsim study``: every study command also gets ``--wait``; its
+    ``folder_of`` (:meth:`studies.study.Study.folder` of its config) lets :func:`main` hold the
+    study folder's lock while the command runs (:mod:`studies.lock`)."""
 
     def load(self, name: str) -> None:
-        module = self._lazy.get(name)
+        lazy = name in self._lazy
         super().load(name)
-        if module is None:  # not lazy, or loaded already
+        if not lazy:
             return
-        parser = self._name_parser_map[name]
-        parser.add_argument(
+        self._name_parser_map[name].add_argument(
             "--wait",
             action="store_true",
             help="if another run is using this study's results folder, wait for it to finish "
             "(default: stop with an error naming it)",
         )
-        if parser.get_default("config_of") is None:
-            config_of = getattr(importlib.import_module(module), "config_from_args", None)
-            if config_of is None:
-                raise RuntimeError(f"{module} has no config_from_args(args) for its lock")
-            parser.set_defaults(config_of=config_of)
 
 
-def _demo(args: argparse.Namespace) -> int:
-    from plantsim.config import replace_checked
-    from studies.common import config_from_file, plant_from_args
-    from studies.demo import DemoConfig, main
+@dataclass(frozen=True)
+class _Module:
+    """Register a command by importing ``module`` and calling its ``add_cli(subparsers)``."""
 
-    cfg = config_from_file(DemoConfig, args.config) if args.config else DemoConfig()
-    plant = plant_from_args(args, cfg.plant)
-    changes: dict[str, object] = {"plant": plant}
-    if plant.name != cfg.plant.name:
-        changes["initial_states"] = ()  # the other plant's defaults
-        changes["lqr"] = None
-    if args.out:
-        changes["out_dir"] = args.out
-    elif not plant.is_default and not args.config:
-        changes["out_dir"] = str(plant.results_root() / "demo")
-    if args.steps is not None:
-        changes["steps"] = args.steps
-    main(replace_checked(cfg, **changes))
-    return 0
+    module: str
+
+    def __call__(self, subparsers: Any) -> Any:
+        return importlib.import_module(self.module).add_cli(subparsers)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+@dataclass(frozen=True)
+class _Study:
+    """Register a study's command: import it from the registry, ``Study.add_cli(subparsers)``."""
+
+    entry: StudyEntry
+
+    def __call__(self, subparsers: Any) -> Any:
+        return self.entry.load().add_cli(subparsers)
 
 
 def _exists(module: str) -> bool:
@@ -215,27 +171,18 @@ def build_parser(*, lazy: bool = True) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(
         dest="command", metavar="COMMAND", required=True, action="lazy_parsers"
     )
-    from studies.common import add_plant_args
-
-    demo = sub.add_parser("demo", help="saturated LQR on a plant's FMU from a few initial states")
-    demo.add_argument("--out", help="results folder (default results/demo)")
-    demo.add_argument("--steps", type=_positive_int, help="sampling periods per run (default 50)")
-    demo.add_argument("--config", help="rerun from the config.json a demo wrote")
-    add_plant_args(demo)
-    demo.set_defaults(func=_demo)
-
-    for name, module, help in COMMANDS[:1]:  # sets, then study, then the rest
-        sub.add_lazy(name, module, help)
+    for name, module, help in COMMANDS[:2]:  # demo, sets, then study, then the rest
+        sub.add_lazy(name, _Module(module), help)
     study = sub.add_parser("study", help="the paper's studies (tables, figures, results.json)")
     study.register("action", "study_parsers", _StudyParsers)
     studies = study.add_subparsers(
         dest="study", metavar="STUDY", required=True, action="study_parsers"
     )
-    for name, module, help in STUDIES:
-        studies.add_lazy(name, module, help)
-    for name, module, help in COMMANDS[1:]:
+    for entry in study_entries().values():
+        studies.add_lazy(entry.name, _Study(entry), entry.help)
+    for name, module, help in COMMANDS[2:]:
         if _exists(module):
-            sub.add_lazy(name, module, help)
+            sub.add_lazy(name, _Module(module), help)
     if not lazy:
         sub.load_all()
         studies.load_all()

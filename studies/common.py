@@ -12,9 +12,8 @@ onto a foreign FMU (:mod:`plantsim.binding`). Together they make the
 :class:`~plantsim.plant_config.PlantConfig` a command records in its ``config.json``.
 
 The rest is what the studies share beyond the options: the config checks every study makes
-(:func:`check_study_basics`, :func:`check_trainer`, :func:`check_episode_steps`); the offline
-studies' command line (:func:`register_study` with :func:`add_common_arguments`,
-:func:`add_backend_arguments` and :func:`config_from_args`); reading a set file
+(:func:`check_study_basics`, :func:`check_trainer`, :func:`check_episode_steps`); the sweep
+options (:func:`add_backend_arguments`); reading a set file
 (:func:`load_safe_set`: the polytope and the file's digest; :func:`load_certified_set`: the CIS or
 RCIS with its backup table); and the seeded test states (:func:`prepare_test_states`,
 :func:`array_digest`). This module is imported by ``plantsim --help``, so everything heavy
@@ -25,8 +24,8 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -48,7 +47,6 @@ __all__ = [
     "PRESETS",
     "TRAINERS",
     "add_backend_arguments",
-    "add_common_arguments",
     "add_config_arg",
     "add_plant_args",
     "array_digest",
@@ -57,18 +55,17 @@ __all__ = [
     "check_preset",
     "check_study_basics",
     "check_trainer",
-    "config_from_args",
     "config_from_file",
     "sample_std",
     "file_digest",
     "load_certified_set",
     "load_preset",
     "load_safe_set",
+    "merged",
     "parse_param",
     "plant_changes",
     "plant_from_args",
     "prepare_test_states",
-    "register_study",
 ]
 
 
@@ -130,7 +127,10 @@ def plant_from_args(args: argparse.Namespace, base: PlantConfig | None = None) -
 
 
 def config_from_file(
-    cls: type, path: str, study_folder: str | None = None, preset: str = "quick"
+    cls: type,
+    path: str,
+    study_folder: str | Path | Mapping[str, Any] | None = None,
+    preset: str = "quick",
 ) -> Any:
     """The config ``cls`` stored in ``path``, strictly: a ``config.json`` a command wrote, or a
     ``results.json`` (its ``config`` entry).
@@ -158,22 +158,32 @@ def config_from_file(
         named = data.get("preset")
         base = named if isinstance(named, str) and named in PRESETS else preset
         text = _preset_text(study_folder, base)
-        data = _merged(json.loads(text), data)
+        data = merged(json.loads(text), data)
     return from_dict(cls, data, where=f"{p.name}")
 
 
-def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     """``over`` on top of ``base``, nested mappings key by key."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 
-def _preset_text(study_folder: str, preset: str) -> str:
+def _preset_text(study_folder: str | Path | Mapping[str, Any], preset: str) -> str:
+    """The text of a preset: ``<study_folder>/<preset>.json`` for a folder path, the entry
+    ``preset`` of a mapping of presets, else ``studies/presets/<study_folder>/<preset>.json``."""
+    check_preset(preset)
+    if isinstance(study_folder, Mapping):
+        import json
+
+        if preset not in study_folder:
+            raise ConfigError(f"no preset {preset!r}; this study has: {', '.join(study_folder)}")
+        return json.dumps(study_folder[preset])
+    if isinstance(study_folder, Path):
+        return (study_folder / f"{preset}.json").read_text(encoding="utf-8")
     from importlib import resources
 
-    check_preset(preset)
     return (
         resources.files("studies")
         .joinpath("presets", study_folder, f"{preset}.json")
@@ -202,11 +212,18 @@ def check_preset(preset: str, *, custom: bool = False) -> None:
     raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
 
 
-def load_preset(cls: type, study_folder: str, preset: str) -> Any:
-    """The config ``cls`` from ``studies/presets/<study_folder>/<preset>.json``."""
+def load_preset(cls: type, study_folder: str | Path | Mapping[str, Any], preset: str) -> Any:
+    """The config ``cls`` from ``studies/presets/<study_folder>/<preset>.json`` (or from
+    ``<study_folder>/<preset>.json`` when ``study_folder`` is a :class:`~pathlib.Path`, or the
+    entry ``preset`` of a mapping); a preset that does not name itself gets its name as the
+    config's ``preset``."""
+    import dataclasses
     import json
 
-    return from_dict(cls, json.loads(_preset_text(study_folder, preset)))
+    data = json.loads(_preset_text(study_folder, preset))
+    if isinstance(data, dict) and any(f.name == "preset" for f in dataclasses.fields(cls)):
+        data.setdefault("preset", preset)
+    return from_dict(cls, data)
 
 
 def add_config_arg(parser: argparse.ArgumentParser) -> None:
@@ -218,7 +235,9 @@ def add_config_arg(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def base_config(cls: type, study_folder: str, args: argparse.Namespace) -> Any:
+def base_config(
+    cls: type, study_folder: str | Path | Mapping[str, Any], args: argparse.Namespace
+) -> Any:
     """The config a command starts from: ``--config FILE`` if given, else its ``--preset``."""
     path = getattr(args, "config", None)
     if path:
@@ -226,25 +245,28 @@ def base_config(cls: type, study_folder: str, args: argparse.Namespace) -> Any:
     return load_preset(cls, study_folder, args.preset)
 
 
-def plant_changes(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
+def plant_changes(
+    args: argparse.Namespace, cfg: Any, given: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """The config changes (``from_dict`` form) the plant options of ``args`` make to ``cfg``.
 
     For a plant other than the paper's CSTR the defaults move with it: results go under
-    ``results/plants/<label>/`` and the set file is that folder's ``sets/<same name>`` (unless
-    ``--out`` / ``--set-file`` are given), so another plant never reads or overwrites the CSTR's.
+    ``results/plants/<label>/`` and each set file (a ``*_file`` setting) is that folder's
+    ``sets/<same name>`` — unless ``given`` (the settings given on the command line) names
+    them — so another plant never reads or overwrites the CSTR's.
     """
-    from plantsim.config import to_dict
-
+    given = given or {}
     plant = plant_from_args(args, cfg.plant)
     if plant == cfg.plant:
         return {}
     changes: dict[str, Any] = {"plant": to_dict(plant)}
     if not plant.is_default:
         root = plant.results_root()
-        if not getattr(args, "out", None) and hasattr(cfg, "out"):
+        if "out" not in given and hasattr(cfg, "out"):
             changes["out"] = str(root)
-        if not getattr(args, "set_file", None) and hasattr(cfg, "set_file"):
-            changes["set_file"] = str(root / "sets" / Path(cfg.set_file).name)
+        for name, value in to_dict(cfg).items():
+            if name.endswith("_file") and isinstance(value, str) and value and name not in given:
+                changes[name] = str(root / "sets" / Path(value).name)
     return changes
 
 
@@ -296,47 +318,7 @@ def check_episode_steps(**parts: Any) -> None:
         raise ConfigError(f"episode_steps must agree: {listed}")
 
 
-# -- the offline studies' command line ------------------------------------------------------------
-def config_from_args(cls: type, study_folder: str, args: argparse.Namespace) -> Any:
-    """The preset (or ``--config``) named on the command line, with the overrides given there
-    (the options of :func:`add_common_arguments`)."""
-    cfg = base_config(cls, study_folder, args)
-    changes: dict[str, Any] = {}
-    if args.set_file:
-        changes["set_file"] = args.set_file
-    if args.out:
-        changes["out"] = args.out
-    changes.update(plant_changes(args, cfg))
-    if args.workers is not None:
-        changes["workers"] = args.workers
-    if args.runs is not None:
-        changes["runs"] = args.runs
-    if getattr(args, "trainer", None) is not None:
-        changes["trainer"] = args.trainer
-    if getattr(args, "seeds_per_task", None) is not None:
-        changes["seeds_per_task"] = args.seeds_per_task
-    return from_dict(cls, {**to_dict(cfg), **changes}) if changes else cfg
-
-
-def add_common_arguments(p: argparse.ArgumentParser) -> None:
-    """The options every offline (training) study takes."""
-    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
-    add_config_arg(p)
-    p.add_argument("--set-file", help="CIS set file (default results/sets/cis.json)")
-    p.add_argument("--out", help="results root (default results)")
-    p.add_argument("--workers", type=int, help="parallel runs (default one per core)")
-    p.add_argument("--runs", type=int, help="override the preset's number of runs")
-    p.add_argument(
-        "--trainer",
-        choices=TRAINERS,
-        help="batched: seeds_per_task seeds trained together per process (default); "
-        "sb3: one process per run",
-    )
-    p.add_argument("--seeds-per-task", type=int, help="seeds per batched task (default 10)")
-    add_backend_arguments(p)
-    add_plant_args(p)
-
-
+# -- the sweep options ------------------------------------------------------------------------
 def add_backend_arguments(p: argparse.ArgumentParser) -> None:
     """``--backend`` and ``--ray-address``: where a study's sweep runs."""
     from studies.sweep import BACKENDS
@@ -351,37 +333,6 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
         "--ray-address",
         help="join this Ray cluster (ray.init(address=...), e.g. auto); default: a local instance",
     )
-
-
-def register_study(
-    subparsers: Any, name: str, help: str, cls: type, preset_folder: str, run: Callable[[Any], Any]
-) -> argparse.ArgumentParser:
-    """Register an offline study ``name`` with the common options; ``run(config)`` runs it."""
-    p = subparsers.add_parser(name, help=help)
-    add_common_arguments(p)
-
-    def handler(args: argparse.Namespace) -> int:
-        from studies.sweep import configure_backend
-
-        configure_backend(args.backend, args.ray_address)
-        run(config_from_args(cls, preset_folder, args))
-        return 0
-
-    # the config the command runs: plantsim holds its folder's lock meanwhile (studies.lock)
-    p.set_defaults(func=handler, config_of=_ConfigOf(cls, preset_folder))
-    return p
-
-
-@dataclass(frozen=True)
-class _ConfigOf:
-    """``config_from_args(cls, preset_folder, args)``: the config an offline study's command runs
-    (equal for equal fields, so two parsers of the same command parse to equal namespaces)."""
-
-    cls: type
-    preset_folder: str
-
-    def __call__(self, args: argparse.Namespace) -> Any:
-        return config_from_args(self.cls, self.preset_folder, args)
 
 
 def sample_std(values: Any, axis: int | None = None) -> Any:

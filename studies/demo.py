@@ -5,7 +5,7 @@ The plant is ``config.plant`` (the paper's CSTR by default; ``plantsim demo --pl
 parameters are the FMU's own — and ``results.json`` records the plant (name, FMU and SHA-256,
 parameters, model hash).
 
-``main(DemoConfig()) -> Path`` writes, under ``config.out_dir``:
+``main(DemoConfig()) -> Path`` writes, under ``config.out``:
 ``config.json`` (the exact configuration), ``results.json`` (a summary per run and the controller),
 ``trajectories.csv`` (long format), ``trajectories.npz`` and the figures ``state_space.png`` and
 ``time_series.png``. Run it as ``plantsim demo``.
@@ -13,23 +13,21 @@ parameters, model hash).
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controllers.lqr import LQRConfig, LQRController, default_lqr_config
+from controllers.lqr import LQRConfig
 from plantsim.config import ConfigError, to_dict
 from plantsim.io import seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
-from plantsim.spec import PlantSpec
-from studies.plots import plot_state_space, plot_time_series
-from studies.runner import (
-    Trajectory,
-    run_closed_loop,
-    save_trajectories_csv,
-    save_trajectories_npz,
-)
+
+if TYPE_CHECKING:
+    from plantsim.spec import PlantSpec
+    from studies.runner import Trajectory
 
 __all__ = ["DemoConfig", "main"]
 
@@ -45,14 +43,14 @@ class DemoConfig:
         lqr: weights and operating point of the LQR; None: the plant's defaults
             (:func:`controllers.lqr.default_lqr_config`).
         plant: the plant (FMU and model alike).
-        out_dir: folder for the results.
+        out: folder for the results.
     """
 
     initial_states: tuple[tuple[float, ...], ...] = ()
     steps: int = 50
     lqr: LQRConfig | None = None
     plant: PlantConfig = field(default_factory=PlantConfig)
-    out_dir: str = "results/demo"
+    out: str = "results/demo"
 
     def __post_init__(self) -> None:
         from plantsim.plants import get_plant
@@ -88,11 +86,15 @@ def default_initial_states(spec: PlantSpec) -> tuple[tuple[float, ...], ...]:
 def main(config: DemoConfig | None = None) -> Path:
     """Run the demo and return the results folder."""
     cfg = config or DemoConfig()
-    out = Path(cfg.out_dir)
+    out = Path(cfg.out)
     write_json_atomic(out / "config.json", to_dict(cfg))
     rp = resolve_plant(cfg.plant)
     spec = rp.spec
     model = rp.model()
+    from controllers.lqr import LQRController, default_lqr_config
+    from studies.plots import plot_state_space, plot_time_series
+    from studies.runner import run_closed_loop, save_trajectories_csv, save_trajectories_npz
+
     lqr = LQRController(model, cfg.lqr or default_lqr_config(spec))
     if not spec.X.contains(lqr.x_s):
         raise ConfigError(
@@ -138,3 +140,37 @@ def _print_table(runs: list[Trajectory], out: Path, what: str, spec: PlantSpec) 
         xf = "(" + ", ".join(f"{v:.4f}" for v in s["x_final"]) + ")"
         print(f"{i:>3}  {x0:>18}  {xf:>20}  {'yes' if not s['left_X'] else 'NO':>11}")
     print(f"results written to {out}/ (results.json, trajectories.csv, *.png)")
+
+
+# -- command line ---------------------------------------------------------------------------------
+def _command(args: argparse.Namespace) -> int:
+    from plantsim.config import from_dict, to_dict
+    from studies.common import config_from_file, merged, plant_from_args
+    from studies.flags import overrides
+
+    cfg = config_from_file(DemoConfig, args.config) if args.config else DemoConfig()
+    given = overrides(args, args.flag_names)
+    plant = plant_from_args(args, cfg.plant)
+    changes: dict[str, Any] = {"plant": to_dict(plant)}
+    if plant.name != cfg.plant.name:
+        changes["initial_states"] = []  # the other plant's defaults
+        changes["lqr"] = None
+    if "out" not in given and not plant.is_default and not args.config:
+        changes["out"] = str(plant.results_root() / "demo")
+    main(from_dict(DemoConfig, merged(merged(to_dict(cfg), changes), given)))
+    return 0
+
+
+def add_cli(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``demo`` (its settings derived from :class:`DemoConfig`) on ``subparsers``."""
+    from studies.common import add_config_arg, add_plant_args
+    from studies.flags import add_config_flags
+
+    p = subparsers.add_parser(
+        "demo", help="saturated LQR on a plant's FMU from a few initial states"
+    )
+    add_config_arg(p)
+    add_plant_args(p)
+    names = add_config_flags(p, DemoConfig, skip=("plant",), title="settings")
+    p.set_defaults(func=_command, flag_names=names)
+    return p

@@ -140,16 +140,16 @@ def command_lock(
     args: argparse.Namespace, argv: Sequence[str] | None = None
 ) -> AbstractContextManager[Any]:
     """The lock a ``plantsim`` command takes: its study folder's (:func:`folder_lock`, waiting
-    with ``--wait``) if the command is a study — its parser's ``config_of(args)`` gives the
-    config whose ``folder`` it writes — and nothing otherwise.
+    with ``--wait``) if the command is a study — its parser's ``folder_of(args)`` gives the
+    folder it writes — and nothing otherwise.
 
     Args:
         args: the parsed command line.
         argv: the command line recorded as the holder's (without ``plantsim``).
     """
-    config_of = getattr(args, "config_of", None)
-    if config_of is None:
+    folder_of = getattr(args, "folder_of", None)
+    if folder_of is None:
         return nullcontext()
     command = ["plantsim", *(sys.argv[1:] if argv is None else argv)]
-    folder = Path(config_of(args).folder)
+    folder = Path(folder_of(args))
     return folder_lock(folder, wait=bool(getattr(args, "wait", False)), command=command)

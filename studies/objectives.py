@@ -38,7 +38,6 @@ numbers).
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -57,17 +56,11 @@ from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.objectives import ObjectiveConfig, check_objective, suggest_r2
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from studies.common import (
-    PRESETS,
     TRAINERS,
-    add_backend_arguments,
-    add_config_arg,
-    add_plant_args,
-    base_config,
     check_episode_steps,
     check_study_basics,
     check_trainer,
     file_digest,
-    plant_changes,
     sample_std,
 )
 from studies.offline_training import plant_args, task_plant
@@ -81,12 +74,13 @@ from studies.online_robust import (
 )
 from studies.online_stability import run_online
 from studies.runner import Trajectory, run_closed_loop
-from studies.sweep import Task, configure_backend, make_backend, run_sweep, sweep_task
+from studies.study import Study
+from studies.sweep import Task, make_backend, run_sweep, sweep_task
 
 __all__ = [
+    "Objectives",
     "ObjectivesConfig",
     "PAPER_TABLE_4",
-    "add_cli",
     "main",
     "train_objective_agent",
     "train_objective_agents",
@@ -145,7 +139,7 @@ class ObjectivesConfig:
     """Results root."""
     workers: int = 0
     """Parallel training processes; 0 = one per core."""
-    trainer: str = "batched"
+    trainer: str = field(default="batched", metadata={"choices": TRAINERS})
     """``"batched"``: all agents trained together in one process (one BatchedPPO, agent ``j`` on
     its own objective's env; :func:`train_objective_agents`); ``"sb3"``: one process per agent
     (CISPPO; :func:`train_objective_agent`). The same algorithm (see docs/results.md)."""
@@ -710,44 +704,15 @@ def _plot_le(folder: Path, le: dict[str, Any], cfg: ObjectivesConfig, paper: boo
     plt.close(fig)
 
 
-def config_from_args(args: argparse.Namespace) -> ObjectivesConfig:
-    """The preset named on the command line, with the overrides given there."""
-    cfg = base_config(ObjectivesConfig, "objectives", args)
-    changes: dict[str, Any] = {}
-    for name in ("set_file", "out", "episodes", "workers", "trainer"):
-        v = getattr(args, name)
-        if v is not None:
-            changes[name] = v
-    if args.no_mpc:
-        changes["mpc"] = False
-    changes.update(plant_changes(args, cfg))
-    return from_dict(ObjectivesConfig, {**to_dict(cfg), **changes}) if changes else cfg
+class Objectives(Study):
+    """The objectives study on the command line: plantsim study objectives."""
 
+    name = STUDY
+    help = "economic / zone objectives, Table 4, Fig. 9, economic MPC baseline"
+    order = 6
+    config = ObjectivesConfig
+    presets = "objectives"
+    sweep = True
 
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``objectives`` on a ``study`` sub-command's subparsers."""
-    p = subparsers.add_parser(
-        STUDY, help="economic / zone objectives, Table 4, Fig. 9, economic MPC baseline"
-    )
-    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
-    add_config_arg(p)
-    p.add_argument("--set-file", help="RCIS set file (default results/sets/rcis.json)")
-    p.add_argument("--out", help="results root (default results)")
-    p.add_argument("--episodes", type=int, help="override the preset's online episodes")
-    p.add_argument("--workers", type=int, help="parallel training processes")
-    p.add_argument("--no-mpc", action="store_true", help="skip the MPC baseline")
-    p.add_argument(
-        "--trainer",
-        choices=TRAINERS,
-        help="batched: all agents in one BatchedPPO (default); sb3: one process per agent",
-    )
-    add_backend_arguments(p)
-    add_plant_args(p)
-
-    def handler(args: argparse.Namespace) -> int:
-        configure_backend(args.backend, args.ray_address)
-        main(config_from_args(args))
-        return 0
-
-    p.set_defaults(func=handler)
-    return p
+    def run(self, config: ObjectivesConfig) -> Path:
+        return main(config)

@@ -28,7 +28,6 @@ config checks, the offline studies' command line) is in :mod:`studies.common`.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -48,17 +47,18 @@ from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.sets import Polytope
 from plantsim.spec import PlantSpec
 from studies.common import (
+    TRAINERS,
     array_digest,
     check_episode_steps,
     check_study_basics,
     check_trainer,
     load_safe_set,
     prepare_test_states,
-    register_study,
     sample_std,
 )
 from studies.evaluation import EvalConfig, failure_rate, load_test_states
 from studies.paper import PAPER
+from studies.study import Study
 from studies.sweep import (
     Backend,
     Task,
@@ -70,10 +70,10 @@ from studies.sweep import (
 )
 
 __all__ = [
+    "OfflineTraining",
     "OfflineTrainingConfig",
     "PAPER_TABLE_2",
     "RunPlan",
-    "add_cli",
     "main",
     "plan_run",
     "plant_args",
@@ -112,7 +112,7 @@ class OfflineTrainingConfig:
     """Results root."""
     workers: int = 0
     """Parallel training processes; 0 = one per core."""
-    trainer: str = "batched"
+    trainer: str = field(default="batched", metadata={"choices": TRAINERS})
     """``"batched"``: ``seeds_per_task`` seeds trained together in one process (BatchedPPO);
     ``"sb3"``: one process per run (CISPPO). The same algorithm (see docs/results.md)."""
     seeds_per_task: int = 10
@@ -714,14 +714,15 @@ def _print_table(results: dict[str, Any], cfg: OfflineTrainingConfig) -> None:
     print(f"results: {cfg.folder}", file=sys.stderr)
 
 
-# -- command line ---------------------------------------------------------------------------------
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``offline-training`` on a ``study`` sub-command's subparsers."""
-    return register_study(
-        subparsers,
-        STUDY,
-        "train PPO with the CIS; training curves (Fig. 4) and failure rates (Table 2)",
-        OfflineTrainingConfig,
-        "offline_training",
-        main,
-    )
+class OfflineTraining(Study):
+    """The offline-training study on the command line: plantsim study offline-training."""
+
+    name = STUDY
+    help = "train PPO with the CIS; training curves (Fig. 4) and failure rates (Table 2)"
+    order = 1
+    config = OfflineTrainingConfig
+    presets = "offline_training"
+    sweep = True
+
+    def run(self, config: OfflineTrainingConfig) -> Path:
+        return main(config)

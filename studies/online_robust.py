@@ -53,7 +53,6 @@ check then runs on that plant (:func:`make_check`):
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import dataclass, field
@@ -66,7 +65,7 @@ import numpy as np
 from controllers.ppo import CISPPO
 from controllers.safety import FMUModel, NominalCheck, SafetyCheck, scaled_margin
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
-from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.config import ConfigError, to_dict
 from plantsim.disturbance import (
     AdversarialDisturbance,
     UniformDisturbance,
@@ -77,27 +76,23 @@ from plantsim.envs import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from studies.common import (
-    PRESETS,
-    add_config_arg,
-    add_plant_args,
-    base_config,
     check_episode_steps,
     check_study_basics,
     file_digest,
     load_certified_set,
     load_preset,
     load_safe_set,
-    plant_changes,
     prepare_test_states,
 )
 from studies.evaluation import EvalConfig, failure_rate
 from studies.online_stability import run_online
+from studies.study import Study
 
 __all__ = [
+    "OnlineRobust",
     "DISTURBANCE_NOTES",
     "PAPER",
     "OnlineRobustConfig",
-    "add_cli",
     "backup_lqr",
     "controller_model",
     "is_cstr",
@@ -759,57 +754,14 @@ def _plot(folder: Path, arms: dict[str, Any], cfg: OnlineRobustConfig) -> None:
     plt.close(fig)
 
 
-def config_from_args(args: argparse.Namespace) -> OnlineRobustConfig:
-    """The preset named on the command line, with the overrides given there."""
-    cfg = base_config(OnlineRobustConfig, "online_robust", args)
-    changes: dict[str, Any] = {}
-    for name in ("agent", "without_agent", "set_file", "cis_file", "out", "episodes", "linearizer"):
-        v = getattr(args, name, None)
-        if v is not None:
-            changes[name] = v
-    for name in ("checks", "disturbances"):  # given, even empty: validated by the config
-        v = getattr(args, name, None)
-        if v is not None:
-            changes[name] = [p.strip() for p in v.split(",")] if v.strip() else []
-    plant = plant_changes(args, cfg)
-    changes.update(plant)
-    if "plant" in plant and getattr(args, "cis_file", None) is None and cfg.cis_file:
-        pc = from_dict(PlantConfig, plant["plant"])
-        if not pc.is_default:  # its own CIS beside its RCIS: results/plants/<label>/sets/cis.json
-            changes["cis_file"] = str(pc.results_root() / "sets" / Path(cfg.cis_file).name)
-    return from_dict(OnlineRobustConfig, {**to_dict(cfg), **changes}) if changes else cfg
+class OnlineRobust(Study):
+    """The online-robust study on the command line: plantsim study online-robust."""
 
+    name = STUDY
+    help = "worst-case vs nominal checks under disturbance: exits from R_r (Sec. 6.2)"
+    order = 4
+    config = OnlineRobustConfig
+    presets = "online_robust"
 
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``online-robust`` on a ``study`` sub-command's subparsers."""
-    p = subparsers.add_parser(
-        STUDY, help="worst-case vs nominal checks under disturbance: exits from R_r (Sec. 6.2)"
-    )
-    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
-    add_config_arg(p)
-    p.add_argument("--agent", help="saved RCIS-trained agent folder")
-    p.add_argument(
-        "--without-agent",
-        help="saved agent trained without any set, for the offline table (default: trained here)",
-    )
-    p.add_argument("--set-file", help="RCIS set file (default results/sets/rcis.json)")
-    p.add_argument(
-        "--cis-file",
-        help="CIS set file of the offline table's CIS test (default results/sets/cis.json)",
-    )
-    p.add_argument("--out", help="results root (default results)")
-    p.add_argument("--episodes", type=int, help="override the preset's episodes per arm")
-    p.add_argument("--checks", help=f"comma-separated subset of {','.join(CHECKS)}")
-    p.add_argument("--disturbances", help=f"comma-separated subset of {','.join(DISTURBANCES)}")
-    p.add_argument(
-        "--linearizer", choices=LINEARIZERS,
-        help="linearization of the closed form and the MILP (default auto: the CSTR's C model)",
-    )  # fmt: skip
-    add_plant_args(p)
-
-    def handler(args: argparse.Namespace) -> int:
-        main(config_from_args(args))
-        return 0
-
-    p.set_defaults(func=handler)
-    return p
+    def run(self, config: OnlineRobustConfig) -> Path:
+        return main(config)

@@ -28,7 +28,6 @@ uninterrupted run (tested).
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import shutil
 import sys
@@ -45,7 +44,7 @@ from controllers.lqr import LQRController
 from controllers.ppo import CISPPO
 from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepModel
 from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
-from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.config import ConfigError, to_dict
 from plantsim.envs import EnvConfig
 from plantsim.io import (
     CorruptFileError,
@@ -58,22 +57,18 @@ from plantsim.io import (
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.spec import PlantSpec
 from studies.common import (
-    PRESETS,
-    add_config_arg,
-    add_plant_args,
     array_digest,
-    base_config,
     check_episode_steps,
     check_study_basics,
     file_digest,
     load_certified_set,
-    plant_changes,
     prepare_test_states,
 )
 from studies.evaluation import EvalConfig, failure_rate
 from studies.runner import Trajectory, run_closed_loop
+from studies.study import Study
 
-__all__ = ["OnlineStabilityConfig", "PAPER", "add_cli", "main", "run_online"]
+__all__ = ["OnlineStability", "OnlineStabilityConfig", "PAPER", "main", "run_online"]
 
 STUDY = "online-stability"
 PAPER = {
@@ -113,7 +108,7 @@ class OnlineStabilityConfig:
     """Offline-training preset whose run 1 is the default agent; empty: this study's preset."""
     set_file: str = "results/sets/cis.json"
     """The CIS set file (with its backup table)."""
-    model: str = "fmu"
+    model: str = field(default="fmu", metadata={"choices": _MODELS})
     """The supervisor's model: ``"fmu"`` (a second instance of the plant's FMU) or
     ``"casadi"`` (CVODES); see :mod:`controllers.safety` for their tolerances."""
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
@@ -546,35 +541,14 @@ def _print(results: dict[str, Any], cfg: OnlineStabilityConfig) -> None:
     print(f"results: {cfg.folder}", file=sys.stderr)
 
 
-def config_from_args(args: argparse.Namespace) -> OnlineStabilityConfig:
-    """The preset named on the command line, with the overrides given there."""
-    cfg = base_config(OnlineStabilityConfig, "online_stability", args)
-    changes: dict[str, Any] = {}
-    for name in ("agent", "set_file", "out", "episodes", "model"):
-        v = getattr(args, name)
-        if v is not None:
-            changes[name] = v
-    changes.update(plant_changes(args, cfg))
-    return from_dict(OnlineStabilityConfig, {**to_dict(cfg), **changes}) if changes else cfg
+class OnlineStability(Study):
+    """The online-stability study on the command line: plantsim study online-stability."""
 
+    name = STUDY
+    help = "Safety Supervisor online: exits from R, retraining, Figs. 5-6"
+    order = 3
+    config = OnlineStabilityConfig
+    presets = "online_stability"
 
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``online-stability`` on a ``study`` sub-command's subparsers."""
-    p = subparsers.add_parser(
-        STUDY, help="Safety Supervisor online: exits from R, retraining, Figs. 5-6"
-    )
-    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
-    add_config_arg(p)
-    p.add_argument("--agent", help="saved agent folder (default: run 1 of offline-training)")
-    p.add_argument("--set-file", help="CIS set file (default results/sets/cis.json)")
-    p.add_argument("--out", help="results root (default results)")
-    p.add_argument("--episodes", type=int, help="override the preset's number of episodes")
-    add_plant_args(p)
-    p.add_argument("--model", choices=_MODELS, help="the supervisor's model (default fmu)")
-
-    def handler(args: argparse.Namespace) -> int:
-        main(config_from_args(args))
-        return 0
-
-    p.set_defaults(func=handler)
-    return p
+    def run(self, config: OnlineStabilityConfig) -> Path:
+        return main(config)

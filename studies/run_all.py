@@ -467,23 +467,11 @@ def _config_of(argv: Sequence[str]) -> tuple[Any, Path] | None:
     args = cli.build_parser().parse_args(list(argv))
     if args.command != "study":
         return None
-    name = args.study
-    if name in ("offline-training", "sampling-efficiency"):
-        from studies.common import config_from_args
-        from studies.offline_training import OfflineTrainingConfig
-        from studies.sampling_efficiency import SamplingEfficiencyConfig
+    from studies.study import get_study
 
-        cls, folder = {
-            "offline-training": (OfflineTrainingConfig, "offline_training"),
-            "sampling-efficiency": (SamplingEfficiencyConfig, "sampling_efficiency"),
-        }[name]
-        cfg = config_from_args(cls, folder, args)
-    else:
-        import importlib
-
-        module = importlib.import_module("studies." + name.replace("-", "_"))
-        cfg = module.config_from_args(args)
-    return cfg, Path(cfg.folder) / "results.json"
+    study = get_study(args.study)
+    cfg = study.config_from_args(args)
+    return cfg, study.folder(cfg) / "results.json"
 
 
 def _cli_stage(name: str, argv: list[str]) -> Stage:

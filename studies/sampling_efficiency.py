@@ -22,7 +22,6 @@ per-run failure rate, the table), ``failure_rates.csv`` (per run, mode and size)
 
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -36,18 +35,19 @@ from plantsim.envs import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from studies.common import (
+    TRAINERS,
     check_episode_steps,
     check_study_basics,
     check_trainer,
     load_safe_set,
     prepare_test_states,
-    register_study,
     sample_std,
 )
 from studies.evaluation import EvalConfig
 from studies.offline_training import plan_run, plant_args, run_trainings
+from studies.study import Study
 
-__all__ = ["PAPER_TABLE_3", "SamplingEfficiencyConfig", "add_cli", "main"]
+__all__ = ["SamplingEfficiency", "PAPER_TABLE_3", "SamplingEfficiencyConfig", "main"]
 
 STUDY = "sampling-efficiency"
 MODES = ("with-cis", "without-cis")
@@ -86,7 +86,7 @@ class SamplingEfficiencyConfig:
     """Results root."""
     workers: int = 0
     """Parallel training processes; 0 = one per core."""
-    trainer: str = "batched"
+    trainer: str = field(default="batched", metadata={"choices": TRAINERS})
     """``"batched"``: ``seeds_per_task`` seeds of one mode trained together in one process
     (BatchedPPO); ``"sb3"``: one process per run (CISPPO). The same algorithm (see
     ``docs/results.md``)."""
@@ -302,13 +302,15 @@ def _print_table(results: dict[str, Any], cfg: SamplingEfficiencyConfig) -> None
     print(f"results: {cfg.folder}", file=sys.stderr)
 
 
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``sampling-efficiency`` on a ``study`` sub-command's subparsers."""
-    return register_study(
-        subparsers,
-        STUDY,
-        "failure rate with vs without the CIS at growing dataset sizes (Table 3)",
-        SamplingEfficiencyConfig,
-        "sampling_efficiency",
-        main,
-    )
+class SamplingEfficiency(Study):
+    """The sampling-efficiency study on the command line: plantsim study sampling-efficiency."""
+
+    name = STUDY
+    help = "failure rate with vs without the CIS at growing dataset sizes (Table 3)"
+    order = 2
+    config = SamplingEfficiencyConfig
+    presets = "sampling_efficiency"
+    sweep = True
+
+    def run(self, config: SamplingEfficiencyConfig) -> Path:
+        return main(config)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,7 @@ from studies.common import (
     add_plant_args,
     check_preset,
     config_from_file,
+    merged,
     plant_from_args,
 )
 from studies.common import load_preset as _load_preset
@@ -337,19 +338,22 @@ def plant_set_settings(cfg: SetsStudyConfig, plant: PlantConfig) -> dict[str, An
 
 
 def _cli_compute(args: argparse.Namespace) -> int:
+    from studies.flags import overrides
+
+    preset = args.preset or ("quick" if args.config else "default")
     cfg = (
-        config_from_file(SetsStudyConfig, args.config, "sets", args.preset or "quick")
+        config_from_file(SetsStudyConfig, args.config, "sets", preset)
         if args.config
-        else load_preset(args.preset)
+        else load_preset(preset)
     )
+    given = overrides(args, args.flag_names)
     plant = plant_from_args(args, cfg.plant)
-    changes: dict[str, Any] = {"robust": bool(args.robust), "progress": True, "plant": plant}
-    changes.update(plant_set_settings(cfg, plant))
-    if args.out:
-        changes["out"] = args.out
-    elif not plant.is_default:
+    changes: dict[str, Any] = {"progress": True, "plant": to_dict(plant)}
+    changes.update({k: to_dict(v) for k, v in plant_set_settings(cfg, plant).items()})
+    if "out" not in given and not plant.is_default:
         changes["out"] = str(plant.results_root() / "sets")
-    out = main(replace(cfg, **changes))
+    cfg = from_dict(SetsStudyConfig, merged(merged(to_dict(cfg), changes), given))
+    out = main(cfg)
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     for name, s in summary["sets"].items():
         st = s["stats"]
@@ -363,17 +367,21 @@ def _cli_compute(args: argparse.Namespace) -> int:
 
 
 def add_cli(subparsers: Any) -> None:
-    """Register ``sets compute [--robust] [--preset ...] [--out DIR]`` on ``subparsers``."""
+    """Register ``sets compute [--robust] [--preset ...] [--out DIR] ...`` on ``subparsers``
+    (its settings derived from :class:`SetsStudyConfig`)."""
+    from studies.flags import add_config_flags
+
     sets = subparsers.add_parser("sets", help="invariant sets: CIS / RCIS of a plant")
     sub = sets.add_subparsers(dest="sets_command", metavar="ACTION", required=True)
     comp = sub.add_parser(
         "compute", help="compute (or reuse) the CIS [and RCIS], their polytopes and figure"
     )
-    comp.add_argument("--robust", action="store_true", help="also compute the RCIS")
-    comp.add_argument("--preset", choices=PRESETS, default="default", help="resolution preset")
-    add_config_arg(comp)
     comp.add_argument(
-        "--out", help="output folder (default results/sets; results/plants/<plant>/sets for others)"
+        "--preset", choices=PRESETS, default=None, help="resolution preset (default: default)"
     )
+    add_config_arg(comp)
     add_plant_args(comp)
-    comp.set_defaults(func=_cli_compute)
+    names = add_config_flags(
+        comp, SetsStudyConfig, skip=("preset", "plant"), title="settings (default: the preset's)"
+    )
+    comp.set_defaults(func=_cli_compute, flag_names=names)

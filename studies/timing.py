@@ -27,7 +27,6 @@ C code); a set file of another plant is refused.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import dataclass, field
@@ -36,20 +35,16 @@ from typing import Any
 
 import numpy as np
 
-from plantsim.config import ConfigError, from_dict, to_dict
+from plantsim.config import ConfigError, to_dict
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from studies.common import (
-    PRESETS,
-    add_config_arg,
-    add_plant_args,
-    base_config,
     check_study_basics,
-    plant_changes,
 )
 from studies.online_robust import _load_rcis, is_cstr, make_check
+from studies.study import Study
 
-__all__ = ["PAPER", "TimingConfig", "add_cli", "main"]
+__all__ = ["Timing", "PAPER", "TimingConfig", "main"]
 
 STUDY = "timing"
 PAPER = {"seconds_per_milp": 0.20, "seconds_per_update": 2.0, "sampling_time_seconds": 6.0}
@@ -288,26 +283,14 @@ def _describe(check: Any) -> dict[str, Any]:
     return d
 
 
-def config_from_args(args: argparse.Namespace) -> TimingConfig:
-    """The preset named on the command line, with the overrides given there."""
-    cfg = base_config(TimingConfig, "timing", args)
-    changes = {k: getattr(args, k) for k in ("set_file", "out") if getattr(args, k) is not None}
-    changes.update(plant_changes(args, cfg))
-    return from_dict(TimingConfig, {**to_dict(cfg), **changes}) if changes else cfg
+class Timing(Study):
+    """The timing study on the command line: plantsim study timing."""
 
+    name = STUDY
+    help = "cost of each safety check and update (Sec. 6.3)"
+    order = 5
+    config = TimingConfig
+    presets = "timing"
 
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``timing`` on a ``study`` sub-command's subparsers."""
-    p = subparsers.add_parser(STUDY, help="cost of each safety check and update (Sec. 6.3)")
-    p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
-    add_config_arg(p)
-    p.add_argument("--set-file", help="RCIS set file (default results/sets/rcis.json)")
-    p.add_argument("--out", help="results root (default results)")
-    add_plant_args(p)
-
-    def handler(args: argparse.Namespace) -> int:
-        main(config_from_args(args))
-        return 0
-
-    p.set_defaults(func=handler)
-    return p
+    def run(self, config: TimingConfig) -> Path:
+        return main(config)

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import sys
+import types
 from pathlib import Path
 
 import pytest
 
 from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, compute_invariant_set
+from studies import study as study_registry
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -67,7 +70,10 @@ def test_every_python_block_of_the_docs_runs(
     small = code.replace("1_000", "20").replace("2_000", "20")
     small = small.replace(PY_FMU, str(workdir / "van_de_vusse_pythonfmu.fmu"))
     monkeypatch.chdir(workdir)
-    scope: dict[str, object] = {"__name__": f"docs_example_{i}"}
+    module = types.ModuleType(f"docs_example_{Path(doc).stem}_{i}")  # a module, as a file is
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    monkeypatch.setattr(study_registry, "_REGISTERED", dict(study_registry._REGISTERED))
+    scope = module.__dict__
     exec(compile(small, f"{doc} (Python block {i})", "exec"), scope)
     out = capsys.readouterr().out
     if "agent.train(" in code and "failure_rate(" in code:  # the README's example

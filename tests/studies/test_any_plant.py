@@ -16,7 +16,6 @@ from plantsim.plant_config import PlantConfig
 from plantsim.plants import get_plant
 from studies import offline_training
 from studies.cli import main as cli_main
-from studies.common import config_from_args
 from tests.standins import tiny_sets
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -180,16 +179,16 @@ def test_config_file_restarts_any_study_from_what_it_recorded(
     parser = build_parser(lazy=False)
     for name in ("results.json",):
         args = parser.parse_args(["study", "offline-training", "--config", str(folder / name)])
-        again = config_from_args(offline_training.OfflineTrainingConfig, "offline_training", args)
+        again = offline_training.OfflineTraining.config_from_args(args)
         assert again == cfg  # the plant, the set file and every setting come back
     # other options still override the stored config
     args = parser.parse_args(
         ["study", "offline-training", "--config", str(folder / "results.json"), "--runs", "3"]
     )
-    cfg3 = config_from_args(offline_training.OfflineTrainingConfig, "offline_training", args)
+    cfg3 = offline_training.OfflineTraining.config_from_args(args)
     assert cfg3.runs == 3 and cfg3.plant == cfg.plant
     args = parser.parse_args(["study", "online-stability", "--config", str(tmp_path / "no.json")])
     from studies import online_stability
 
     with pytest.raises(ConfigError, match="no.json does not exist"):
-        online_stability.config_from_args(args)
+        online_stability.OnlineStability.config_from_args(args)

@@ -255,7 +255,7 @@ def test_the_three_commands_take_the_plant_options(
     parser = build_parser(lazy=False)
     # --plant moves every default under results/plants/<label>/ (sets, agents, results)
     args = parser.parse_args(["study", "online-robust", "--plant", "van_de_vusse"])
-    cfg = online_robust.config_from_args(args)
+    cfg = online_robust.OnlineRobust.config_from_args(args)
     root = Path("results/plants/van_de_vusse")
     assert cfg.plant == VDV and Path(cfg.out) == root
     assert Path(cfg.set_file) == root / "sets" / "rcis.json"
@@ -264,11 +264,11 @@ def test_the_three_commands_take_the_plant_options(
         cfg.agent_folder == root / "robust" / "offline-training" / "quick" / "runs" / "run-01-agent"
     )
     args = parser.parse_args(["study", "timing", "--param", "UA=40000"])
-    cfg_t = timing.config_from_args(args)
+    cfg_t = timing.Timing.config_from_args(args)
     assert cfg_t.plant.parameters == {"UA": 40_000.0}
     assert Path(cfg_t.set_file) == Path("results/plants/cstr-UA40000/sets/rcis.json")
     args = parser.parse_args(["study", "objectives", "--plant", "van_de_vusse", "--no-mpc"])
-    cfg_o = objectives.config_from_args(args)
+    cfg_o = objectives.Objectives.config_from_args(args)
     assert cfg_o.plant == VDV and Path(cfg_o.out) == root and not cfg_o.mpc
     # run from the command line: a tiny config file, the plant by option
     tiny = tmp_path / "tiny.json"

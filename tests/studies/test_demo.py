@@ -16,7 +16,7 @@ from studies.demo import DemoConfig, main
 
 
 def test_demo_writes_config_results_and_figures(tmp_path: Path) -> None:
-    cfg = DemoConfig(initial_states=((0.3, 354.0), (0.7, 345.5)), steps=30, out_dir=str(tmp_path))
+    cfg = DemoConfig(initial_states=((0.3, 354.0), (0.7, 345.5)), steps=30, out=str(tmp_path))
     out = main(cfg)
     assert out == tmp_path
     for name in (
@@ -54,10 +54,14 @@ def test_cli_demo(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_cli_rejects_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main(["demo", "--steps", "-3"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "plantsim demo: error: DemoConfig.steps must be at least 1, got -3"
+    )
     with pytest.raises(SystemExit) as e:
-        cli_main(["demo", "--steps", "-3"])
+        cli_main(["demo", "--steps", "three"])
     assert e.value.code == 2
-    assert "expected a positive integer, got -3" in capsys.readouterr().err
+    assert "--steps: expected an integer, got 'three'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli_main(["no-such-command"])
     assert "invalid choice: 'no-such-command'" in capsys.readouterr().err
@@ -73,7 +77,7 @@ def test_console_script_help() -> None:
 def test_demo_on_a_second_plant_names_it(tmp_path: Path) -> None:
     from plantsim.plant_config import PlantConfig
 
-    cfg = DemoConfig(plant=PlantConfig(name="van_de_vusse"), steps=40, out_dir=str(tmp_path))
+    cfg = DemoConfig(plant=PlantConfig(name="van_de_vusse"), steps=40, out=str(tmp_path))
     main(cfg)
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["plant"]["name"] == "van_de_vusse"

@@ -21,7 +21,7 @@ from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import EnvConfig
 from plantsim.io import read_json, write_json_atomic
 from studies import offline_training, sampling_efficiency
-from studies.common import config_from_args, load_preset, load_safe_set, prepare_test_states
+from studies.common import load_preset, load_safe_set, prepare_test_states
 from studies.evaluation import EvalConfig
 from studies.offline_training import (
     OfflineTrainingConfig,
@@ -359,25 +359,26 @@ def test_presets_load() -> None:
 def test_add_cli() -> None:
     parser = argparse.ArgumentParser(prog="plantsim")
     study = parser.add_subparsers(dest="command").add_parser("study").add_subparsers(dest="study")
-    offline_training.add_cli(study)
-    sampling_efficiency.add_cli(study)
+    offline_training.OfflineTraining.add_cli(study)
+    sampling_efficiency.SamplingEfficiency.add_cli(study)
     args = parser.parse_args(["study", "offline-training", "--preset", "default", "--workers", "1"])
-    assert args.preset == "default" and args.workers == 1 and callable(args.func)
+    assert args.preset == "default" and callable(args.func)
+    assert offline_training.OfflineTraining.config_from_args(args).workers == 1
     args = parser.parse_args(["study", "sampling-efficiency"])
-    assert args.preset == "quick" and args.trainer is None  # None: the preset's (batched)
+    assert args.preset is None and not hasattr(args, "cfg__trainer")  # the preset's (batched)
     args = parser.parse_args(["study", "sampling-efficiency", "--trainer", "sb3"])
-    cfg = config_from_args(SamplingEfficiencyConfig, "sampling_efficiency", args)
+    cfg = sampling_efficiency.SamplingEfficiency.config_from_args(args)
     assert (cfg.trainer, cfg.preset) == ("sb3", "quick")
     args = parser.parse_args(["study", "offline-training"])
-    cfg = config_from_args(OfflineTrainingConfig, "offline_training", args)
+    cfg = offline_training.OfflineTraining.config_from_args(args)
     assert (cfg.trainer, cfg.seeds_per_task) == ("batched", 10)
     with pytest.raises(SystemExit):
         parser.parse_args(["study", "offline-training", "--trainer", "ray"])
-    cfg = config_from_args(
-        SamplingEfficiencyConfig,
-        "sampling_efficiency",
-        argparse.Namespace(preset="paper", set_file="s.json", out="o", workers=None, runs=3),
-    )
+    args = parser.parse_args(
+        ["study", "sampling-efficiency", "--preset", "paper", "--set-file", "s.json",
+         "--out", "o", "--runs", "3"]
+    )  # fmt: skip
+    cfg = sampling_efficiency.SamplingEfficiency.config_from_args(args)
     assert (cfg.runs, cfg.set_file, cfg.out, cfg.preset) == (3, "s.json", "o", "paper")
     with pytest.raises(SystemExit):
         parser.parse_args(["study", "offline-training", "--preset", "huge"])

@@ -245,7 +245,7 @@ def test_list_options_are_validated_even_when_empty() -> None:
     import argparse
 
     parser = argparse.ArgumentParser()
-    online_robust.add_cli(parser.add_subparsers())
+    online_robust.OnlineRobust.add_cli(parser.add_subparsers())
     cases = (
         ("--checks", "", r"checks = \[\] is not valid; choose from: sound"),
         ("--checks", "sound,", r"checks = \['sound', ''\] is not valid"),
@@ -254,7 +254,7 @@ def test_list_options_are_validated_even_when_empty() -> None:
     for opt, val, msg in cases:
         args = parser.parse_args(["online-robust", opt, val])
         with pytest.raises(ConfigError, match=msg):
-            online_robust.config_from_args(args)
+            online_robust.OnlineRobust.config_from_args(args)
     args = parser.parse_args(["online-robust", "--checks", "sound, nominal", "--linearizer", "fmu"])
-    cfg = online_robust.config_from_args(args)
+    cfg = online_robust.OnlineRobust.config_from_args(args)
     assert cfg.checks == ("sound", "nominal") and cfg.linearizer == "fmu"

@@ -133,9 +133,9 @@ def test_presets_load_and_cli_parses() -> None:
     assert load_preset(OnlineStabilityConfig, "online_stability", "paper").episodes == 10_000
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers()
-    online_stability.add_cli(sub)
+    online_stability.OnlineStability.add_cli(sub)
     args = parser.parse_args(["online-stability", "--preset", "paper", "--agent", "x/y"])
-    cfg = online_stability.config_from_args(args)
+    cfg = online_stability.OnlineStability.config_from_args(args)
     assert cfg.agent == "x/y" and cfg.episodes == 10_000
 
 

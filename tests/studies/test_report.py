@@ -462,7 +462,7 @@ def test_a_stage_is_finished_when_its_results_record_the_same_config(tmp_path: P
     stage = stages["timing"]
     assert stage.finished() is None  # nothing there
     args = cli.build_parser().parse_args(list(stage.argv))
-    cfg = timing.config_from_args(args)
+    cfg = timing.Timing.config_from_args(args)
     path = Path(cfg.folder) / "results.json"
     assert path == tmp_path / "timing" / "quick" / "results.json"
     _write(path, {"study": "timing", "config": to_dict(cfg)})

@@ -125,7 +125,7 @@ def test_the_built_in_stages_carry_the_dependency_graph(tmp_path: Path) -> None:
     for s in stages.values():
         argv = [*s.argv, "--workers", "1"]
         if s.takes_workers:
-            assert parser.parse_args(argv).workers == 1
+            assert parser.parse_args(argv).cfg__workers == 1
         else:
             with pytest.raises(SystemExit):
                 parser.parse_args(argv)

@@ -76,7 +76,12 @@ def test_cli_registration() -> None:
     parser = argparse.ArgumentParser(prog="plantsim")
     add_cli(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["sets", "compute", "--robust", "--preset", "quick", "--out", "x"])
-    assert args.robust and args.preset == "quick" and args.out == "x" and callable(args.func)
+    assert args.preset == "quick" and callable(args.func)
+    from studies.flags import overrides
+
+    assert overrides(args, args.flag_names) == {"robust": True, "out": "x"}
+    args = parser.parse_args(["sets", "compute", "--cis.n-cells", "40,40", "--no-figure"])
+    assert overrides(args, args.flag_names) == {"cis": {"n_cells": [40, 40]}, "figure": False}
     with pytest.raises(SystemExit):
         parser.parse_args(["sets", "compute", "--preset", "huge"])
 

@@ -28,6 +28,7 @@ from plantsim.io import read_json, write_json_atomic
 from studies import cli, offline_training
 from studies.lock import FolderLockedError, folder_lock, lock_holder
 from studies.offline_training import OfflineTrainingConfig
+from studies.study import study_entries
 from studies.sweep import (
     Job,
     SerialBackend,
@@ -444,10 +445,12 @@ def test_the_lock_is_exclusive_between_processes_and_released(tmp_path: Path) ->
 
 def test_every_study_command_takes_its_folders_lock_and_has_wait(tmp_path: Path) -> None:
     parser = cli.build_parser(lazy=False)
-    for name, _, _ in cli.STUDIES:
+    for name, entry in study_entries().items():
         args = parser.parse_args(["study", name, "--out", str(tmp_path), "--wait"])
         assert args.wait is True
-        folder = Path(args.config_of(args).folder)
-        assert folder.is_relative_to(tmp_path) and name in str(folder), name
+        folder = Path(args.folder_of(args))
+        assert folder == tmp_path / name / "quick", name
+        study = entry.load()
+        assert folder == Path(study.config_from_args(args).folder)  # the config's own view
     args = parser.parse_args(["report"])
-    assert getattr(args, "config_of", None) is None  # not a study: no lock
+    assert getattr(args, "folder_of", None) is None  # not a study: no lock
