@@ -1,34 +1,14 @@
 """``plantsim run-all``: every study of one preset, independent ones side by side, then the report.
 
-    plantsim run-all [--preset quick|default|paper] [--results DIR] [--sets-preset P] [--force]
+    plantsim run-all [--preset quick|default|paper] [--out DIR] [--sets-preset P] [--force]
                      [--jobs N]
 
-The stages, in the order ``--jobs 1`` runs them, and the stages each one reads the outputs of:
+``--out DIR`` is the results root every stage reads and writes below (default ``results``; the
+alias ``--results`` names the same option).
 
-=====================  ========================================  =============================
-stage                  command                                   needs
-=====================  ========================================  =============================
-sets                   ``plantsim sets compute --robust`` (the   --
-                       ``default`` grid, as ``make demo``)
-offline-training       ``plantsim study offline-training         sets (``cis.json``)
-                       --preset P``
-sampling-efficiency    ``plantsim study sampling-efficiency      sets (``cis.json``)
-                       --preset P``
-online-stability       ``plantsim study online-stability         sets, offline-training (its
-                       --preset P``                              run 1 is the agent)
-robust-agent           ``plantsim study offline-training         sets (``rcis.json``)
-                       --preset P --runs 1 --set-file
-                       results/sets/rcis.json --out
-                       results/robust``
-online-robust          ``plantsim study online-robust            sets (both), robust-agent (its
-                       --preset P``                              run 1; the agent without RCIS
-                                                                 it trains itself)
-timing                 ``plantsim study timing --preset P``      sets (``rcis.json``); runs
-                                                                 alone (see below)
-objectives             ``plantsim study objectives --preset P``  sets (``rcis.json``; trains
-                                                                 its own agents)
-report                 ``plantsim report --preset P``            every stage above
-=====================  ========================================  =============================
+The stages, their commands and the stages each one reads the outputs of are the table of
+:mod:`studies.stages`: the sets, the offline studies, online-stability, the RCIS agent,
+online-robust, timing, objectives, then the report; ``timing`` runs alone (see below).
 
 **Side by side** (``--jobs N``; default: the cores this process may run on,
 ``len(os.sched_getaffinity(0))``). A stage starts as soon as every stage it needs has finished
@@ -44,7 +24,7 @@ runs the stages one after another in the table's order in this process, as befor
 **Output.** With ``--jobs 1`` a stage's own output (progress bars, tables) comes to the terminal
 and one line with its wall time follows it. With more jobs, two stages' progress bars would
 overwrite each other, so each stage's whole output (stdout and stderr) goes to its log
-``<results>/run-all/<preset>/<stage>.log`` (rewritten when the stage starts; follow one with
+``<out>/run-all/<preset>/<stage>.log`` (rewritten when the stage starts; follow one with
 ``tail -f``), and the terminal shows one line when a stage starts (naming its log), one when it
 finishes (with its wall time), the last lines of the log of a stage that failed, and every ten
 minutes which stages are still running. The last line names the report.
@@ -70,23 +50,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Protocol
 
 from plantsim.config import ConfigError
-from studies.common import PRESETS, check_preset
+from studies.common import PRESETS
+from studies.stages import DEFAULT_RESULTS, STAGE_NEEDS, report_dir, stage_commands
 
 __all__ = [
-    "STAGE_NAMES",
-    "STAGE_NEEDS",
     "InProcessRunner",
     "Stage",
     "StageFailed",
@@ -96,38 +76,11 @@ __all__ = [
     "add_cli",
     "build_stages",
     "check_jobs",
+    "rerun_command",
     "run_all",
     "stage_argv",
-    "stage_commands",
     "usable_cores",
 ]
-
-DEFAULT_RESULTS = "results"
-STAGE_NAMES = (
-    "sets",
-    "offline-training",
-    "sampling-efficiency",
-    "online-stability",
-    "robust-agent",
-    "online-robust",
-    "timing",
-    "objectives",
-    "report",
-)
-"""The stages of :func:`build_stages`, in the order ``--jobs 1`` runs them."""
-
-STAGE_NEEDS: Mapping[str, tuple[str, ...]] = {
-    "sets": (),
-    "offline-training": ("sets",),
-    "sampling-efficiency": ("sets",),
-    "online-stability": ("sets", "offline-training"),
-    "robust-agent": ("sets",),
-    "online-robust": ("sets", "robust-agent"),
-    "timing": ("sets",),
-    "objectives": ("sets",),
-    "report": STAGE_NAMES[:-1],
-}
-"""The stages whose outputs each stage reads (see the module's table)."""
 
 _EXCLUSIVE = frozenset({"timing"})
 """Stages that run with no other stage beside them (they measure wall times)."""
@@ -164,56 +117,12 @@ def check_jobs(jobs: Any) -> int:
     return jobs
 
 
-def stage_commands(
-    preset: str, results: str | Path = DEFAULT_RESULTS, *, sets_preset: str = "default"
-) -> dict[str, list[str]]:
-    """The ``plantsim`` arguments of every stage (without the leading ``plantsim``), in order.
-
-    With ``results == "results"`` these are exactly the commands of ``make demo`` (for
-    ``preset="quick"``); another root adds ``--out`` and ``--set-file`` so that every stage reads
-    and writes below it.
-    """
-    check_preset(preset)
-    check_preset(sets_preset)
-    root = Path(results)
-    moved = root != Path(DEFAULT_RESULTS)
-    cis, rcis = str(root / "sets" / "cis.json"), str(root / "sets" / "rcis.json")
-
-    def study(name: str, set_file: str | None = None, out: Path = root) -> list[str]:
-        argv = ["study", name, "--preset", preset]
-        if moved and set_file is not None:
-            argv += ["--set-file", set_file]
-        if moved or out != root:
-            argv += ["--out", str(out)]
-        return argv
-
-    sets = ["sets", "compute", "--robust"]
-    if sets_preset != "default":
-        sets += ["--preset", sets_preset]
-    if moved:
-        sets += ["--out", str(root / "sets")]
-    robust_agent = ["study", "offline-training", "--preset", preset, "--runs", "1"]
-    robust_agent += ["--set-file", rcis, "--out", str(root / "robust")]
-    report = ["report", "--preset", preset] + (["--results", str(root)] if moved else [])
-    return {
-        "sets": sets,
-        "offline-training": study("offline-training", cis),
-        "sampling-efficiency": study("sampling-efficiency", cis),
-        "online-stability": study("online-stability", cis),
-        "robust-agent": robust_agent,
-        "online-robust": study("online-robust", rcis),
-        "timing": study("timing", rcis),
-        "objectives": study("objectives", rcis),
-        "report": report,
-    }
-
-
 @dataclass(frozen=True)
 class Stage:
     """One step of :func:`run_all`.
 
     Attributes:
-        name: the stage's name (one of :data:`STAGE_NAMES` for the built-in stages).
+        name: the stage's name (one of :data:`studies.stages.STAGE_NAMES` for the built-in stages).
         argv: its ``plantsim`` command line, for the printed line, for :class:`SubprocessRunner`
             and for rerunning by hand.
         run: runs the stage in this process (returns when its results are written; raises on
@@ -518,7 +427,7 @@ def build_stages(
     preset: str, results: str | Path = DEFAULT_RESULTS, *, sets_preset: str = "default"
 ) -> list[Stage]:
     """The stages of ``plantsim run-all`` for ``preset``, in the order ``--jobs 1`` runs them,
-    each with what it needs (:data:`STAGE_NEEDS`).
+    each with what it needs (:data:`studies.stages.STAGE_NEEDS`).
 
     The sets and the report always run: the sets stage reuses the set files by hash in about a
     second, and the report is cheap and must reflect every stage before it.
@@ -785,17 +694,27 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt  # SIGTERM: stop the stages as on Ctrl-C
 
 
-def _cli(args: argparse.Namespace) -> int:
-    from studies.report import default_out
+def rerun_command(args: argparse.Namespace) -> str:
+    """The ``plantsim run-all`` command that resumes the run ``args`` describes: the options given
+    (``--preset``, and ``--out``, ``--sets-preset``, ``--jobs`` where they differ from their
+    defaults), without ``--force``, so that the stages this run finished are skipped."""
+    argv = ["plantsim", "run-all", "--preset", args.preset]
+    if Path(args.out) != Path(DEFAULT_RESULTS):
+        argv += ["--out", str(args.out)]
+    if args.sets_preset != "default":
+        argv += ["--sets-preset", args.sets_preset]
+    if args.jobs is not None:
+        argv += ["--jobs", str(args.jobs)]
+    return shlex.join(argv)
 
+
+def _cli(args: argparse.Namespace) -> int:
     jobs = check_jobs(args.jobs if args.jobs is not None else usable_cores())
-    stages = build_stages(args.preset, args.results, sets_preset=args.sets_preset)
-    rerun = f"plantsim run-all --preset {args.preset}"
-    if Path(args.results) != Path(DEFAULT_RESULTS):
-        rerun += f" --results {args.results}"
+    stages = build_stages(args.preset, args.out, sets_preset=args.sets_preset)
+    rerun = rerun_command(args)
     runner: StageRunner = InProcessRunner()
     if jobs > 1:
-        log_dir = Path(args.results) / "run-all" / args.preset
+        log_dir = Path(args.out) / "run-all" / args.preset
         runner = SubprocessRunner(log_dir)
         print(
             f"run-all: {len(stages)} stages, up to {jobs} at a time on {usable_cores()} cores; "
@@ -813,7 +732,7 @@ def _cli(args: argparse.Namespace) -> int:
         return 1
     finally:
         signal.signal(signal.SIGTERM, previous)
-    out = default_out(args.results, args.preset)
+    out = report_dir(args.out, args.preset)
     print(f"run-all: {len(stages)} stages in {_seconds(time.perf_counter() - t0).strip()}")
     print(f"report: {out / 'report.html'} (and report.md)")
     return 0
@@ -826,7 +745,14 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
         help="every study of a preset in dependency order, then the report (resumable)",
     )
     p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
-    p.add_argument("--results", default=DEFAULT_RESULTS, help="results root (default results)")
+    p.add_argument(
+        "--out",
+        "--results",
+        dest="out",
+        metavar="DIR",
+        default=DEFAULT_RESULTS,
+        help="results root every stage reads and writes below (default results)",
+    )
     p.add_argument(
         "--sets-preset",
         choices=PRESETS,

@@ -18,7 +18,10 @@ import pytest
 
 from plantsim.io import seal
 from studies import report as rp
-from studies.run_all import STAGE_NAMES, Stage, build_stages, run_all, stage_commands
+from studies.paper import PAPER
+from studies.report import document, fields, figures, loading, render, verdicts
+from studies.run_all import Stage, build_stages, run_all
+from studies.stages import STAGE_NAMES, stage_commands
 
 
 # -- a synthetic results tree ---------------------------------------------------------------------
@@ -178,7 +181,7 @@ class _Checker(HTMLParser):
             self.stack.pop()
 
 
-def _row(rep: rp.Report, quantity: str) -> rp.Row:
+def _row(rep: rp.Report, quantity: str) -> document.Row:
     found = [r for r in rep.rows if quantity in r.quantity]
     assert found, f"no summary row with {quantity!r}"
     return found[0]
@@ -230,8 +233,8 @@ def test_html_is_self_contained_and_well_formed(tmp_path: Path) -> None:
     assert "<style>" in page
     # every figure is embedded (Fig. 7 shares Fig. 3's PNG) plus the extra ones that exist
     n_paper = len({(f.study, f.file) for f in rp.FIGURES})
-    n_extra = sum((rp.STUDIES_BY_KEY[s].folder(root, "quick") / n).is_file()
-                  for s, n, _ in rp.EXTRA_FIGURES)  # fmt: skip
+    n_extra = sum((loading.STUDIES_BY_KEY[s].folder(root, "quick") / n).is_file()
+                  for s, n, _ in figures.EXTRA_FIGURES)  # fmt: skip
     assert len(chk.images) == n_paper + n_extra
     assert all(src.startswith("data:image/png;base64,iVBORw0KGgo") for src in chk.images)
     # the Markdown links the same PNGs by relative path
@@ -251,7 +254,7 @@ def test_missing_study_is_not_run_with_its_command(
     assert rep.missing == {"timing": cmd}
     row = _row(rep, "one MILP check")
     assert row.verdict == "not run" and cmd in row.behind
-    md = rp.render_markdown(rep.blocks, tmp_path)
+    md = render.render_markdown(rep.blocks, tmp_path)
     assert "## Studies not run" in md and f"`{cmd}`" in md
     (tmp_path / "out").mkdir()
     # the default root gives the exact commands of `make demo`
@@ -306,43 +309,46 @@ def test_changed_set_file_is_a_problem(tmp_path: Path) -> None:
 
 def test_verdict_rules_at_their_boundaries() -> None:
     # mean-rate: d = max(0.5, 2 std / sqrt(n))
-    assert rp.verdict_mean_rate(8.9, 0.1, 20, 8.42) == "reproduced"  # within 0.5
-    assert rp.verdict_mean_rate(8.93, 0.1, 20, 8.42) == "worse"
-    assert rp.verdict_mean_rate(5.0, 5.0, 4, 8.42) == "reproduced"  # d = 5 >= 3.42
-    assert rp.verdict_mean_rate(4.0, 2.0, 4, 8.42) == "better"  # d = 2 < 4.42
+    assert verdicts.verdict_mean_rate(8.9, 0.1, 20, 8.42) == "reproduced"  # within 0.5
+    assert verdicts.verdict_mean_rate(8.93, 0.1, 20, 8.42) == "worse"
+    assert verdicts.verdict_mean_rate(5.0, 5.0, 4, 8.42) == "reproduced"  # d = 5 >= 3.42
+    assert verdicts.verdict_mean_rate(4.0, 2.0, 4, 8.42) == "better"  # d = 2 < 4.42
     # binomial: 0 of 10,000 has a Wilson interval reaching 0.038%: the paper's 0.02% is inside
-    lo, hi = rp.wilson(0, 10_000)
+    lo, hi = verdicts.wilson(0, 10_000)
     assert lo == 0.0 and 3.7e-4 < hi < 3.9e-4
-    assert rp.verdict_binomial(0.0, 10_000, 0.02) == "reproduced"
-    assert rp.verdict_binomial(0.0, 10_000, 0.05) == "better"
-    assert rp.verdict_binomial(1.46, 10_000, 7.91) == "better"
-    assert rp.verdict_binomial(9.0, 10_000, 7.91) == "worse"
-    assert rp.verdict_zero(0) == "reproduced" and rp.verdict_zero(3) == "worse"
-    assert rp.verdict_claim(True) == "reproduced" and rp.verdict_claim(False) == "worse"
-    assert rp.verdict_claim(rp.NR) == "not recorded"
-    assert rp.verdict_relative(973_789, 964_148) == "reproduced"  # +1.0%
-    assert rp.verdict_relative(973_790, 964_148) == "better"
-    assert rp.verdict_relative(954_000, 964_148) == "worse"
-    assert rp.verdict_time(0.1, 0.2) == "reproduced" and rp.verdict_time(0.099, 0.2) == "better"
-    assert rp.verdict_time(0.41, 0.2) == "worse"
-    assert rp.verdict_close([0.4129, 355.0, 298.68], [0.41, 354.98, 298.68], [1, 10, 30]) == (
+    assert verdicts.verdict_binomial(0.0, 10_000, 0.02) == "reproduced"
+    assert verdicts.verdict_binomial(0.0, 10_000, 0.05) == "better"
+    assert verdicts.verdict_binomial(1.46, 10_000, 7.91) == "better"
+    assert verdicts.verdict_binomial(9.0, 10_000, 7.91) == "worse"
+    assert verdicts.verdict_zero(0) == "reproduced" and verdicts.verdict_zero(3) == "worse"
+    assert verdicts.verdict_claim(True) == "reproduced" and verdicts.verdict_claim(False) == "worse"
+    assert verdicts.verdict_claim(fields.NR) == "not recorded"
+    assert verdicts.verdict_relative(973_789, 964_148) == "reproduced"  # +1.0%
+    assert verdicts.verdict_relative(973_790, 964_148) == "better"
+    assert verdicts.verdict_relative(954_000, 964_148) == "worse"
+    assert (
+        verdicts.verdict_time(0.1, 0.2) == "reproduced"
+        and verdicts.verdict_time(0.099, 0.2) == "better"
+    )
+    assert verdicts.verdict_time(0.41, 0.2) == "worse"
+    assert verdicts.verdict_close([0.4129, 355.0, 298.68], [0.41, 354.98, 298.68], [1, 10, 30]) == (
         "reproduced"
     )
-    assert rp.verdict_close([0.43, 355.0, 298.68], [0.41, 354.98, 298.68], [1, 10, 30]) == (
+    assert verdicts.verdict_close([0.43, 355.0, 298.68], [0.41, 354.98, 298.68], [1, 10, 30]) == (
         "differs"
     )
-    assert rp.verdict_mean_rate(rp.NR, 1.0, 20, 8.42) == "not recorded"
-    assert rp.verdict_binomial(rp.NR, 10_000, 8.42) == "not recorded"
-    assert rp.verdict_binomial(1.0, rp.NR, 8.42) == "not recorded"
+    assert verdicts.verdict_mean_rate(fields.NR, 1.0, 20, 8.42) == "not recorded"
+    assert verdicts.verdict_binomial(fields.NR, 10_000, 8.42) == "not recorded"
+    assert verdicts.verdict_binomial(1.0, fields.NR, 8.42) == "not recorded"
 
 
 def test_dig_reads_defensively() -> None:
     d = {"a": {"b": [1, {"c": 2}], "10000": 5}}
-    assert rp.dig(d, "a", "b", 1, "c") == 2
-    assert rp.dig(d, "a", 10000) == 5  # JSON keys are strings
-    assert rp.dig(d, "a", "b", 5) is rp.NR and rp.dig(d, "x", "y") is rp.NR
-    assert rp.dig(None, "a") is rp.NR and rp.dig(d, "a", "b", "c") is rp.NR
-    assert rp.fmt(rp.NR) == "not recorded" and rp.fmt(1234.5, 0) == "1,234"
+    assert fields.dig(d, "a", "b", 1, "c") == 2
+    assert fields.dig(d, "a", 10000) == 5  # JSON keys are strings
+    assert fields.dig(d, "a", "b", 5) is fields.NR and fields.dig(d, "x", "y") is fields.NR
+    assert fields.dig(None, "a") is fields.NR and fields.dig(d, "a", "b", "c") is fields.NR
+    assert fields.fmt(fields.NR) == "not recorded" and fields.fmt(1234.5, 0) == "1,234"
 
 
 def test_paper_values_agree_with_the_study_modules() -> None:
@@ -357,7 +363,7 @@ def test_paper_values_agree_with_the_study_modules() -> None:
         timing,
     )
 
-    P = rp.PAPER
+    P = PAPER
     assert tuple(offline_training.PAPER_TABLE_2) == P["table2.runs"].value
     assert round(sum(P["table2.runs"].value) / 20, 2) == P["table2.mean"].value
     assert min(P["table2.runs"].value) == P["table2.best"].value
@@ -384,9 +390,20 @@ def test_report_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 
     root = _tree(tmp_path / "results")
     out = tmp_path / "rep"
-    assert cli.main(["report", "--preset", "quick", "--results", str(root), "--out", str(out)]) == 0
+    args = ["report", "--preset", "quick", "--out", str(root), "--report-dir", str(out)]
+    assert cli.main(args) == 0
     assert (out / "report.md").is_file() and (out / "report.html").is_file()
     assert "report.html" in capsys.readouterr().out
+    # --results names the same option as --out; without --report-dir: <out>/report/<preset>
+    assert cli.main(["report", "--results", str(root)]) == 0
+    assert (root / "report" / "quick" / "report.md").is_file()
+    capsys.readouterr()
+    # a results root that does not exist: one line, naming it
+    missing = tmp_path / "no-such-results"
+    assert cli.main(["report", "--out", str(missing)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(missing) in err[0] and "plantsim report: error" in err[0]
+    assert not missing.exists()
     with pytest.raises(SystemExit):
         cli.main(["report", "--preset", "huge"])
     assert "invalid choice: 'huge'" in capsys.readouterr().err
@@ -449,6 +466,7 @@ def test_stage_commands_are_make_demos_in_dependency_order(tmp_path: Path) -> No
     assert moved["online-robust"][-4:] == ["--set-file", str(tmp_path / "sets" / "rcis.json"),
                                            "--out", str(tmp_path)]  # fmt: skip
     assert moved["sets"] == ["sets", "compute", "--robust", "--out", str(tmp_path / "sets")]
+    assert moved["report"] == ["report", "--preset", "paper", "--out", str(tmp_path)]
     with pytest.raises(ValueError, match="unknown preset 'fast'"):
         stage_commands("fast")
 

@@ -23,8 +23,6 @@ from plantsim.errors import PlantsimError
 from studies import cli
 from studies import run_all as ra
 from studies.run_all import (
-    STAGE_NAMES,
-    STAGE_NEEDS,
     InProcessRunner,
     Stage,
     StageFailed,
@@ -33,6 +31,7 @@ from studies.run_all import (
     check_jobs,
     run_all,
 )
+from studies.stages import STAGE_NAMES, STAGE_NEEDS
 
 
 class Recorder:
@@ -407,17 +406,29 @@ def test_the_command_runs_stages_side_by_side_with_logs(
     stages = [_cmd("one", "--version"), _cmd("two", "--version")]
     monkeypatch.setattr(ra, "build_stages", lambda *a, **k: stages)
     root = tmp_path / "res"
-    assert cli.main(["run-all", "--results", str(root), "--jobs", "2"]) == 0
+    assert cli.main(["run-all", "--out", str(root), "--jobs", "2"]) == 0
     out = capsys.readouterr().out
     assert "up to 2 at a time" in out and "run-all: 2 stages in" in out
     assert sum("started" in line for line in out.splitlines()) == 2
     for name in ("one", "two"):
         assert "plantsim" in (root / "run-all" / "quick" / f"{name}.log").read_text()
     stages.append(_cmd("bad", "report", "--preset", "huge"))
-    assert cli.main(["run-all", "--results", str(root), "--jobs", "2"]) == 1
+    assert cli.main(["run-all", "--results", str(root), "--jobs", "2"]) == 1  # --out's alias
     captured = capsys.readouterr()
     assert "FAILED" in captured.out and "| " in captured.out  # the log's last lines
-    assert "run-all: stopped" in captured.err and f"--results {root}" in captured.err
+    rerun = f"plantsim run-all --preset quick --out {root} --jobs 2"
+    assert "run-all: stopped" in captured.err and f"rerun `{rerun}` to resume" in captured.err
+
+
+def test_the_rerun_hint_repeats_the_options_given_but_force() -> None:
+    parser = cli.build_parser()
+    args = parser.parse_args(["run-all"])
+    assert ra.rerun_command(args) == "plantsim run-all --preset quick"
+    argv = ["run-all", "--preset", "default", "--results", "my results", "--sets-preset", "quick"]
+    args = parser.parse_args([*argv, "--jobs", "3", "--force"])
+    assert ra.rerun_command(args) == (
+        "plantsim run-all --preset default --out 'my results' --sets-preset quick --jobs 3"
+    )
 
 
 def test_an_edited_results_file_does_not_count_as_finished(tmp_path: Path) -> None:
