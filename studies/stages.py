@@ -72,7 +72,8 @@ STAGE_NEEDS: Mapping[str, tuple[str, ...]] = {
 
 
 def report_dir(results: str | Path, preset: str) -> Path:
-    """Where ``plantsim report`` writes by default: ``<results>/report/<preset>``."""
+    """Where ``plantsim report`` writes when no ``--report-dir`` is given:
+    ``<results>/report/<preset>``."""
     return Path(results) / "report" / preset
 
 
