@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from studies.common import check_preset
+from studies.paper import PAPER
 from studies.report import summary, tables
 from studies.report.context import Context
 from studies.report.document import Block, Bullets, Heading, Para, Report, Table
@@ -87,7 +88,8 @@ def build_report(results: str | Path, preset: str) -> Report:
         "for any max_itr.",
         "Robust arms: the MILP (Pyomo + HiGHS) costs about a millisecond per call, so at the "
         "paper preset it runs 100 episodes (its number is in results.json: milp_episodes); the "
-        "closed-form worst case equals the MILP's optimum and runs the paper's 10,000, and so "
+        "closed-form worst case equals the MILP's optimum and runs the paper's "
+        f"{PAPER['online.episodes'].value:,}, and so "
         "does the sound check (beyond the paper; in C, microseconds per call).",
         "Timing: other hardware and solver (HiGHS here, Gurobi in the paper).",
         "Objectives: L_e is summed over the 200 steps of each episode with our agents and "

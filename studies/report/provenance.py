@@ -19,6 +19,7 @@ __all__ = ["provenance"]
 
 
 def provenance(ctx: Context) -> list[Block]:
+    """The provenance section: plant, FMU, parameters, sets, each study's inputs and config."""
     from plantsim.cstr import CSTR_SPEC
 
     blocks: list[Block] = []
@@ -98,6 +99,7 @@ def provenance(ctx: Context) -> list[Block]:
 
 
 def _sets_config(ctx: Context) -> dict[str, Any] | None:
+    """The sets' ``config.json`` under the results root (``None`` if unreadable)."""
     try:
         cfg = read_json(ctx.root / "sets" / "config.json")
     except (OSError, ValueError):
@@ -132,6 +134,8 @@ def _parameters(ctx: Context) -> tuple[str, dict[str, Any]] | None:
 
 
 def _fmu(ctx: Context) -> list[Block]:
+    """The FMU every study names, its recorded SHA-256 and the file's now (or, if none is
+    recorded, the configured FMU's hash computed now, said so)."""
     found: list[tuple[str, str, Any]] = []  # (study, path, recorded sha)
 
     def walk(obj: Any, study: str) -> None:
@@ -188,6 +192,7 @@ def _fmu(ctx: Context) -> list[Block]:
 
 
 def _digests(ctx: Context) -> list[list[str]]:
+    """The agent and policy digests the online and objectives studies record."""
     rows = []
     d = ctx.data("online-stability")
     for k in ("agent", "agent_digest_offline", "agent_digest_retrained"):

@@ -33,6 +33,7 @@ __all__ = [
 
 
 def rows_offline(ctx: Context) -> None:
+    """Table 2's mean, best and worst failure rate (with CIS)."""
     d = ctx.data("offline-training")
     fr = dig(d, "failure_rate_percent")
     behind = ctx.behind_offline(d)
@@ -60,6 +61,8 @@ def rows_offline(ctx: Context) -> None:
 
 
 def rows_sampling(ctx: Context) -> None:
+    """Table 3's failure rates with and without CIS per size, its claim, and Sec. 6.1's rate
+    without (R)CIS."""
     d = ctx.data("sampling-efficiency")
     table = dig(d, "table")
     paper = PAPER["table3"].value
@@ -101,6 +104,7 @@ def rows_sampling(ctx: Context) -> None:
 
 
 def rows_online(ctx: Context) -> None:
+    """Sec. 5.5: online exits from the CIS, run 1's failure rate before and after retraining."""
     d = ctx.data("online-stability")
     on = dig(d, "online")
     fr = dig(d, "failure_rate_percent")
@@ -191,6 +195,7 @@ def rows_robust(ctx: Context) -> None:
 
 
 def rows_timing(ctx: Context) -> None:
+    """Sec. 6.3: the MILP check and update times, and whether every update fits in dt."""
     d = ctx.data("timing")
     checks = dig(d, "checks")
     behind = (
@@ -274,6 +279,7 @@ def rows_objectives(ctx: Context) -> None:
 
 
 def rows_steady_state(ctx: Context) -> None:
+    """The economic optimum over the CIS and the RCIS polytope (Sec. 6.4, eq. ss_opt)."""
     d = ctx.data("sets")
     p = PAPER["steady_state"].value
     from plantsim.cstr import CSTR_SPEC

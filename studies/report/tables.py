@@ -14,6 +14,7 @@ __all__ = ["table2", "table3", "table4", "table_online", "table_robust", "table_
 
 
 def table2(ctx: Context) -> list[Block]:
+    """Paper Table 2 beside ours: every run's failure rate, then mean, best and worst."""
     d = ctx.data("offline-training")
     per = dig(d, "failure_rate_percent", "per_run")
     per = per if isinstance(per, list) else []
@@ -38,6 +39,7 @@ def table2(ctx: Context) -> list[Block]:
 
 
 def table3(ctx: Context) -> list[Block]:
+    """Paper Table 3 beside ours: failure rate with and without CIS per training size."""
     d = ctx.data("sampling-efficiency")
     table = dig(d, "table")
     table = table if isinstance(table, list) else []
@@ -66,6 +68,7 @@ def table3(ctx: Context) -> list[Block]:
 
 
 def table_online(ctx: Context) -> list[Block]:
+    """Sec. 5.5's counts of the online run and the agent before and after retraining."""
     d = ctx.data("online-stability")
     on, fr = dig(d, "online"), dig(d, "failure_rate_percent")
     P = PAPER
@@ -98,6 +101,7 @@ def table_online(ctx: Context) -> list[Block]:
 
 
 def table_robust(ctx: Context) -> list[Block]:
+    """Sec. 6.2: one row per robust arm (check, disturbance) with its exits and counts."""
     d = ctx.data("online-robust")
     arms = dig(d, "arms")
     n_paper = PAPER["online.episodes"].value
@@ -133,6 +137,7 @@ def table_robust(ctx: Context) -> list[Block]:
 
 
 def table_timing(ctx: Context) -> list[Block]:
+    """Sec. 6.3: the time of one check and one update per check kind."""
     d = ctx.data("timing")
     checks = dig(d, "checks")
     paper = {"milp": (PAPER["timing.milp"].value, PAPER["timing.update"].value)}
@@ -167,6 +172,7 @@ def table_timing(ctx: Context) -> list[Block]:
 
 
 def table4(ctx: Context) -> list[Block]:
+    """Paper Table 4 beside ours: L_e per controller, exits and zone statistics."""
     d = ctx.data("objectives")
     ctrl = dig(d, "controllers")
     rows = []
