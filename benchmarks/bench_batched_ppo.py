@@ -7,7 +7,7 @@ with-CIS CSTR task over the FMU (:class:`plantsim.envs.CISVecEnv` over
 threads = 1), so steps/s is steps/s *per core*:
 
 * **CISPPO**: today's loop — SB3's ``PPO.learn`` on a 10-instance ``CISVecEnv``;
-* **batched S**: :class:`controllers.batched_ppo.BatchedPPO` with ``S`` seeds on one
+* **batched S**: :class:`controllers.batched.BatchedPPO` with ``S`` seeds on one
   ``CISVecEnv`` of ``10 S`` instances, for S = 1, 5, 10, 20, each with its networks in batched
   torch products (``mlp="torch"``) and in the C kernels (``mlp="c"``,
   :mod:`controllers._mlp_fast`) on every instruction-set path this CPU runs (``avx512``,
@@ -43,8 +43,10 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from controllers.batched_ppo import BatchedPPO, _mlp_fast, default_mlp_path, resolve_mlp
-from controllers.ppo import CISPPO, PPOConfig, unchecked_distributions
+from controllers.batched import BatchedPPO, default_mlp_path, resolve_mlp
+from controllers.batched.mlp import _mlp_fast
+from controllers.ppo import CISPPO, unchecked_distributions
+from controllers.ppo_config import PPOConfig
 from plantsim import native
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv, EnvConfig, SafeSet

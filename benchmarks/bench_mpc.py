@@ -148,7 +148,8 @@ def agent_beside_mpc(rcis: Any, agent: Any, x0s: np.ndarray, steps: int) -> dict
 
 
 def _rcis_and_agent(args: argparse.Namespace) -> tuple[Any, Any, str]:
-    from controllers.ppo import CISPPO, PPOConfig
+    from controllers.ppo import CISPPO
+    from controllers.ppo_config import PPOConfig
     from plantsim.cstr import CSTR_SPEC
 
     if args.rcis_file:

@@ -35,7 +35,8 @@ from fmpy.fmi2 import FMU2Slave
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
-from controllers.ppo import CISPPO, PPOConfig, unchecked_distributions
+from controllers.ppo import CISPPO, unchecked_distributions
+from controllers.ppo_config import PPOConfig
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
 from plantsim.envs import CISVecEnv, EnvConfig, SafeSet, scale_state, unscale_action
 from plantsim.fmu_plant import cstr_batch, cstr_fmu_path, cstr_parameters

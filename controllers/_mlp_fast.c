@@ -1,8 +1,8 @@
 /*
  * controllers._mlp_fast: the forward and backward passes of BatchedPPO's stacked MLPs in C.
  *
- * BatchedPPO (controllers/batched_ppo.py) holds the policy and value MLPs of S agents as 2S
- * independent nets, layer k of all of them one float32 array (2S, in_k, out_k), and runs PPO's
+ * BatchedPPO's StackedMLP (controllers/batched/mlp.py) holds the policy and value MLPs of S
+ * agents as 2S independent nets, layer k of all of them one float32 array (2S, in_k, out_k), and runs PPO's
  * minibatch update on all of them at once. With torch, each layer is one batched product plus
  * separate elementwise passes (bias, tanh, tanh's derivative, bias sums) over arrays of
  * 2S x B x H floats, each pass a trip through memory. The kernels (controllers/_mlp_kernels.h) do
@@ -103,7 +103,7 @@ static void plan_free(PyObject *capsule) {
  * one this CPU runs). sizes = (n_0, n_1, ..., n_L); addresses (ints)
  * in this order: x, W_0..W_{L-1}, b_0..b_{L-1}, Wh, bh, h_0..h_{L-1}, out, gT,
  * gW_0..gW_{L-1}, gb_0..gb_{L-1}, gWh, gbh, g_0..g_{L-1}. The caller keeps the buffers alive
- * and sized as the layout above says (controllers/batched_ppo.py does, and checks). */
+ * and sized as the layout above says (controllers/batched/mlp.py does, and checks). */
 static PyObject *make(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
     if (nargs < 5 || nargs > 6 || !PyTuple_Check(args[0]) || !PyTuple_Check(args[4]) ||
@@ -254,7 +254,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_mlp_fast",
-    "BatchedPPO's stacked MLPs, forward and backward, in C (see controllers/batched_ppo.py).\n\n"
+    "BatchedPPO's stacked MLPs, forward and backward, in C (see controllers/batched/mlp.py).\n\n"
     "One copy of the kernels (controllers/_mlp_kernels.h) is compiled per instruction-set path;\n"
     "paths() lists those this CPU runs, fastest first; make() picks the first by default.", -1,
     methods, NULL, NULL, NULL, NULL,

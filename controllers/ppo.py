@@ -1,11 +1,12 @@
 """CIS-enhanced PPO: a thin layer over stable-baselines3 PPO (paper Sec. 3.1, 5.2).
 
 The CIS enters through the environment only (:mod:`plantsim.envs`: initial states, reward, state
-reset); the algorithm is SB3's PPO unchanged, as the paper stresses. This module fixes the paper's
-hyperparameters as a preset (:class:`PPOConfig`), trains, saves and loads, adapts the policy to the
-:class:`~controllers.base.Controller` protocol, and offers :meth:`CISPPO.update` — one PPO update
-from a handful of ``(x, u, r, x̂')`` tuples, which is what the Safety Supervisor's online retraining
-needs (paper Sec. 3.2) — so the same policy object is trained offline and updated online.
+reset); the algorithm is SB3's PPO unchanged, as the paper stresses. This module trains with the
+paper's hyperparameters (the preset :class:`~controllers.ppo_config.PPOConfig`), saves and loads,
+adapts the policy to the :class:`~controllers.base.Controller` protocol, and offers
+:meth:`CISPPO.update` — one PPO update from a handful of ``(x, u, r, x̂')`` tuples, which is what
+the Safety Supervisor's online retraining needs (paper Sec. 3.2) — so the same policy object is
+trained offline and updated online.
 
 Reward scale (a documented part of the preset). The paper's rewards are ``10,000 / -1,000``
 (eq. 28). SB3 PPO fed those raw values learned nothing in 1,000 episodes (measured: a flat
@@ -14,23 +15,23 @@ a likely reason, not verified: returns of order 1e6 give a value loss of order 1
 global gradient-norm clip then shrinks the policy's share of the gradient to almost nothing), the
 same run with return-based reward normalization learned. So the agent sees
 ``r / sqrt(Var[discounted return] + 1e-8)`` — the arithmetic of SB3's
-``VecNormalize(norm_obs=False, norm_reward=True)``, in the leaner :class:`RewardNormalizer`; running
-statistics, saved with the agent as JSON. The reward *definition* stays the paper's and the
-training curves report the unscaled episode score. Observations are not normalized: the env already
-maps X onto ``[-1, 1]``, so the policy is a fixed function of the state (no running statistics
-needed to act).
+``VecNormalize(norm_obs=False, norm_reward=True)`` (:mod:`controllers.reward_scale`, applied in
+training by the leaner :class:`RewardNormalizer`); running statistics, saved with the agent as
+JSON. The reward *definition* stays the paper's and the training curves report the unscaled
+episode score. Observations are not normalized: the env already maps X onto ``[-1, 1]``, so the
+policy is a fixed function of the state (no running statistics needed to act).
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import operator
 import os
 import random
 import struct
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,201 +42,41 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from controllers.ppo_config import PPOConfig
+from controllers.reward_scale import ReturnScale
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import scale_action, scale_state, unscale_action
 from plantsim.io import CorruptFileError, read_json, write_bytes_atomic, write_json_atomic
 from plantsim.spec import PlantSpec, SpecError
 
-__all__ = ["PPOConfig", "CISPPO", "PPOController", "RewardNormalizer", "unchecked_distributions"]
-
-
-FMU_INSTANCE_BYTES = 48 * 1024
-"""Memory of one more CSTR FMU instance in a batch (measured: about 50 KiB each for 500)."""
-BUFFER_BYTES_PER_STEP = 64
-"""Rollout-buffer bytes per environment step (observation, action, reward, value, log-prob,
-advantage, return, episode start), at least."""
-
-
-def available_memory() -> int | None:
-    """Bytes of memory available to new work (``MemAvailable`` of ``/proc/meminfo``), or None
-    where that is not known."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-def check_memory(needed: int, what: str) -> None:
-    """Refuse ``what`` when it needs more than the memory available now, with both numbers.
-
-    Raises:
-        ConfigError: ``needed`` bytes exceed :func:`available_memory`.
-    """
-    free = available_memory()
-    if free is not None and needed > free:
-        raise ConfigError(
-            f"{what} needs at least {needed / 2**30:,.1f} GiB of memory, more than the "
-            f"{free / 2**30:,.1f} GiB available on this machine: make n_envs (or the number of "
-            "runs trained together) smaller"
-        )
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyperparameters; the defaults are the paper's (Sec. 5.2) plus documented choices.
-
-    Episodes and updates are counted in episodes of ``episode_steps`` steps; one update follows
-    every ``n_envs`` episodes, which run side by side (``n_steps = episode_steps``).
-    """
-
-    episodes: int = 10_000
-    """Training episodes (paper: 10,000; the sampling-efficiency study goes to 50,000)."""
-    episode_steps: int = 200
-    """Steps per episode (paper: 200); must equal the env's ``episode_steps``."""
-    n_envs: int = 10
-    """Episodes per update (paper: "batch size of 10 episodes"), run as parallel instances."""
-    learning_rate: float = 1e-4
-    """Adam step size, constant (paper: 1e-4). Constant, so training k episodes is exactly the
-    first k episodes of a longer run (the sampling-efficiency study's checkpoints rely on it)."""
-    gamma: float = 0.99
-    """Discount factor (paper: 0.99)."""
-    batch_size: int = 500
-    """Minibatch size (not in the paper). 500 = 4 minibatches per 2,000-step update: measured here
-    to learn (after 2,000 episodes, 5 seeds: 2.1% failures with CIS vs 35.7% without) at a fraction
-    of the cost of SB3's default 64 (31 minibatches per update)."""
-    n_epochs: int = 10
-    """Passes over each update's data (SB3 default; not in the paper)."""
-    gae_lambda: float = 0.95
-    """GAE parameter (SB3 default; not in the paper)."""
-    clip_range: float = 0.2
-    """PPO clip parameter (SB3 default and the PPO paper's; not in the paper)."""
-    ent_coef: float = 0.0
-    """Entropy bonus (SB3 default)."""
-    vf_coef: float = 0.5
-    """Value-loss weight (SB3 default)."""
-    max_grad_norm: float = 0.5
-    """Global gradient-norm clip (SB3 default)."""
-    net_arch: tuple[int, ...] = (64, 64)
-    """Hidden layers of the separate policy and value MLPs (SB3 default, tanh)."""
-    normalize_reward: bool = True
-    """Scale rewards by the running std of the discounted return (see module docstring)."""
-    seed: int = 0
-    """Seed of torch, numpy's global generator (SB3 minibatch shuffling) and the env instances."""
-
-    def __post_init__(self) -> None:
-        positive = ("episodes", "episode_steps", "n_envs", "batch_size", "n_epochs")
-        for name in positive:
-            v = getattr(self, name)
-            if v < 1:
-                raise ConfigError(f"PPOConfig.{name} must be >= 1, got {v}")
-        if self.episodes % self.n_envs:
-            raise ConfigError(
-                f"PPOConfig.episodes = {self.episodes} must be a multiple of "
-                f"n_envs = {self.n_envs} "
-                "(one update per n_envs episodes)"
-            )
-        if not (self.learning_rate > 0 and 0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
-            raise ConfigError(
-                f"PPOConfig needs learning_rate > 0, 0 < gamma <= 1, 0 <= gae_lambda <= 1; got "
-                f"{self.learning_rate}, {self.gamma}, {self.gae_lambda}"
-            )
-        if self.seed < 0:
-            raise ConfigError(f"PPOConfig.seed must be >= 0, got {self.seed}")
-        # written so that NaN fails too
-        if not self.clip_range > 0:
-            raise ConfigError(f"PPOConfig.clip_range must be > 0, got {self.clip_range}")
-        if not self.max_grad_norm > 0:
-            raise ConfigError(f"PPOConfig.max_grad_norm must be > 0, got {self.max_grad_norm}")
-        for name in ("ent_coef", "vf_coef"):
-            v = getattr(self, name)
-            if not (v >= 0 and np.isfinite(v)):
-                raise ConfigError(f"PPOConfig.{name} must be a finite number >= 0, got {v}")
-        arch = tuple(self.net_arch)
-        if not arch or any(isinstance(n, bool) or int(n) != n or n < 1 for n in arch):
-            raise ConfigError(
-                f"PPOConfig.net_arch must be one or more positive layer widths, got {self.net_arch}"
-            )
-        if self.batch_size > self.steps_per_update:
-            raise ConfigError(
-                f"PPOConfig.batch_size = {self.batch_size} must be <= n_envs * episode_steps = "
-                f"{self.steps_per_update} (the steps of one update: a larger minibatch is that "
-                f"whole update); set batch_size <= {self.steps_per_update}"
-            )
-        check_memory(self.memory_estimate(), "one PPO agent (PPOConfig)")
-
-    def memory_estimate(self, seeds: int = 1) -> int:
-        """Bytes that training ``seeds`` agents of this config together holds at least: per
-        environment one FMU instance (:data:`FMU_INSTANCE_BYTES`) and its share of the rollout
-        buffer (:data:`BUFFER_BYTES_PER_STEP` per step), and the networks with their Adam
-        moments (float32). A floor, not a forecast: it exists to refuse sizes no machine here
-        can hold before any of it is allocated."""
-        widths = (8, *(int(n) for n in self.net_arch), 8)  # 8: generous state / action widths
-        params = 2 * sum(a * b + b for a, b in zip(widths[:-1], widths[1:], strict=True))
-        per_env = FMU_INSTANCE_BYTES + self.episode_steps * BUFFER_BYTES_PER_STEP
-        return seeds * (self.n_envs * per_env + 4 * 4 * params)
-
-    @property
-    def steps_per_update(self) -> int:
-        """Environment steps between two updates (``n_envs * episode_steps``; paper: 2,000)."""
-        return self.n_envs * self.episode_steps
-
-    @property
-    def total_steps(self) -> int:
-        """Environment steps of the whole training (paper: 2,000,000)."""
-        return self.episodes * self.episode_steps
+__all__ = ["CISPPO", "PPOController", "RewardNormalizer", "unchecked_distributions"]
 
 
 class RewardNormalizer(VecEnvWrapper):
-    """SB3 ``VecNormalize(norm_obs=False, norm_reward=True)``, bit for bit, at a third of its cost.
+    """SB3 ``VecNormalize(norm_obs=False, norm_reward=True)``, bit for bit, for one agent.
 
-    Keeps the running mean/variance of the discounted return ``R <- γ R + r`` (reset at episode
-    ends) with SB3's parallel-variance update and scales rewards by ``1 / sqrt(Var[R] + 1e-8)``,
-    clipped to ±10. Same arithmetic in the same order as SB3 (tested: identical trained weights);
-    it only skips VecNormalize's per-step deep copies of observations it does not normalize.
+    Scales the env's rewards with a :class:`~controllers.reward_scale.ReturnScale` of one agent
+    (the running variance of the discounted return, SB3's arithmetic in SB3's order; tested:
+    identical trained weights), without VecNormalize's per-step deep copies of observations it
+    does not normalize.
     """
-
-    epsilon = 1e-8
-    clip_reward = 10.0
 
     def __init__(self, venv: VecEnv, gamma: float) -> None:
         super().__init__(venv)
         self.gamma = gamma
-        self.ret_rms = RunningMeanStd(shape=())
-        self.returns = np.zeros(self.num_envs)
+        self.scale = ReturnScale(1, self.num_envs, gamma)
+        """The running return statistics (row 0)."""
 
     def reset(self) -> Any:
-        self.returns = np.zeros(self.num_envs)
+        self.scale.returns = np.zeros((1, self.num_envs))
         return self.venv.reset()
 
     def step_wait(self) -> Any:
         obs, rewards, dones, infos = self.venv.step_wait()
-        self.returns = self.returns * self.gamma + rewards
-        self._update(self.returns)
-        scaled = np.clip(
-            rewards / np.sqrt(self.ret_rms.var + self.epsilon), -self.clip_reward, self.clip_reward
-        ).astype(np.float32)
-        self.returns[dones] = 0
+        scaled = self.scale(np.asarray(rewards)[None], np.asarray(dones)[None])[0]
         return obs, scaled, dones, infos
-
-    def _update(self, arr: NDArray[np.float64]) -> None:
-        # RunningMeanStd.update without np.mean/np.var's dispatch overhead (same operations)
-        rms, n = self.ret_rms, arr.shape[0]
-        batch_mean = np.add.reduce(arr) / n
-        x = arr - batch_mean
-        batch_var = np.add.reduce(x * x) / n
-        delta = batch_mean - rms.mean
-        tot = rms.count + n
-        rms.mean = rms.mean + delta * n / tot
-        m_2 = rms.var * rms.count + batch_var * n + np.square(delta) * rms.count * n / tot
-        rms.var = m_2 / tot
-        rms.count = n + rms.count
 
 
 class _EpisodeScores(BaseCallback):
@@ -286,15 +127,11 @@ class CISPPO:
             venv.seed(cfg.seed)
         # SB3's initial weights depend on torch's thread count (orthogonal init): built on one
         # thread, as every training step runs, so an agent's seed alone decides its weights
-        threads = th.get_num_threads()
-        th.set_num_threads(1)
-        try:
+        with one_torch_thread():
             self.model = self._build_ppo(venv, cfg)
             if venv is None:
                 self._setup_without_env()
-        finally:
-            th.set_num_threads(threads)
-        self._ret_rms = RunningMeanStd(shape=())
+        self._own_scale = ReturnScale(1, 1, cfg.gamma)
         """Reward-scale statistics for online updates without a training env (see load)."""
         self._episodes_done = 0
         self._np_actor: _NumpyActor | None = None
@@ -431,8 +268,15 @@ class CISPPO:
         """The factor the agent's rewards are multiplied by (1 without reward normalization)."""
         if not self.config.normalize_reward:
             return 1.0
-        rms = self._venv.ret_rms if isinstance(self._venv, RewardNormalizer) else self._ret_rms
-        return float(1.0 / np.sqrt(rms.var + 1e-8))
+        return self.return_scale.factor()
+
+    @property
+    def return_scale(self) -> ReturnScale:
+        """The reward-scale statistics (row 0): the training env's, or the agent's own without
+        one (loaded, or exported by :class:`~controllers.batched.BatchedPPO`)."""
+        if isinstance(self._venv, RewardNormalizer):
+            return self._venv.scale
+        return self._own_scale
 
     def update(
         self,
@@ -550,7 +394,7 @@ class CISPPO:
         act = th.as_tensor(scale_action(u, spec.U))
         # scaled and clipped as RewardNormalizer does in training
         scaled = np.asarray(r, dtype=np.float64).reshape(k) * self.reward_scale()
-        clip_r = RewardNormalizer.clip_reward
+        clip_r = ReturnScale.clip_reward
         rew = th.as_tensor(np.clip(scaled, -clip_r, clip_r).astype(np.float32))
         obs_next = th.as_tensor(
             scale_state(np.asarray(x_next, dtype=np.float64).reshape(k, spec.n_x), spec.X)
@@ -616,14 +460,13 @@ class CISPPO:
         buf = io.BytesIO()
         self.model.save(buf, exclude=["env", "_vec_normalize_env"])
         write_bytes_atomic(out / "policy.zip", buf.getvalue())
-        rms = self._venv.ret_rms if isinstance(self._venv, RewardNormalizer) else self._ret_rms
         write_json_atomic(
             out / "agent.json",
             {
                 "config": to_dict(self.config),
                 "spec": self.spec.to_dict(),
                 "episodes_done": self._episodes_done,
-                "reward_rms": {"mean": float(rms.mean), "var": float(rms.var), "count": rms.count},
+                "reward_rms": self.return_scale.stats(),
             },
         )
         return out
@@ -651,21 +494,23 @@ class CISPPO:
             agent.model.set_parameters(str(src / "policy.zip"), exact_match=True, device="cpu")
         except Exception as e:  # zip/torch errors: the file is not a complete policy
             raise CorruptFileError(f"{src / 'policy.zip'} cannot be read: {e}") from e
-        agent._ret_rms.mean = np.float64(meta["reward_rms"]["mean"])
-        agent._ret_rms.var = np.float64(meta["reward_rms"]["var"])
-        agent._ret_rms.count = meta["reward_rms"]["count"]
+        rms = meta["reward_rms"]
+        agent._own_scale.set_stats(0, rms["mean"], rms["var"], rms["count"])
         agent._episodes_done = int(meta["episodes_done"])
         return agent
 
     def parameters_digest(self) -> str:
         """A hash of the policy's parameters (to check that two runs are bit-identical)."""
-        import hashlib
+        return state_digest(self.model.policy.state_dict())
 
-        h = hashlib.sha256()
-        for name, p in sorted(self.model.policy.state_dict().items()):
-            h.update(name.encode())
-            h.update(p.detach().cpu().numpy().tobytes())
-        return h.hexdigest()
+
+def state_digest(state: Mapping[str, th.Tensor]) -> str:
+    """SHA-256 of a ``state_dict``: every name and its tensor's bytes, in name order."""
+    h = hashlib.sha256()
+    for name, p in sorted(state.items()):
+        h.update(name.encode())
+        h.update(p.detach().cpu().numpy().tobytes())
+    return h.hexdigest()
 
 
 @contextmanager
@@ -692,6 +537,27 @@ def _restore_rng(state: tuple[Any, Any, Any]) -> None:
     th.set_rng_state(state[0])
     np.random.set_state(state[1])  # noqa: NPY002
     random.setstate(state[2])
+
+
+@contextmanager
+def global_rng_kept() -> Iterator[None]:
+    """Restore torch's, numpy's and Python's global generators on exit (SB3 reseeds them)."""
+    state = _capture_rng()
+    try:
+        yield
+    finally:
+        _restore_rng(state)
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block with torch on one thread; the previous thread count is restored."""
+    before = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        yield
+    finally:
+        th.set_num_threads(before)
 
 
 _VERSION = operator.attrgetter("_version")

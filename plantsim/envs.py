@@ -371,7 +371,7 @@ class StepInfos(Sequence[dict[str, Any]]):
 
     Entry ``i`` is ``{"x", "x_pred", "u", "left_set", "state_reset"}`` of instance ``i`` (see the
     module docstring), plus SB3's episode keys for finished instances. A trainer that reads only
-    the finished instances' entries (:class:`controllers.batched_ppo.BatchedPPO`) then does not
+    the finished instances' entries (:class:`controllers.batched.BatchedPPO`) then does not
     pay for building ``n`` dicts per step — a third of the env's Python time at ``n = 100``.
     Reading an entry twice gives the same dict, so changes to it are kept, as in a list. The
     arrays are the step's own (never changed afterwards), so a late read sees the step's values.

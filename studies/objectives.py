@@ -47,7 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
@@ -277,7 +278,7 @@ def train_objective_agents(args: dict[str, Any], progress: Any) -> dict[str, Any
         ``{"agents": [...]}``, per agent as :func:`train_objective_agent` returns, plus ``name``
         and ``trained_together`` (the objectives of this task); ``seconds_train`` is shared.
     """
-    from controllers.batched_ppo import BatchedPPO, ConcatVecEnv
+    from controllers.batched import BatchedPPO, ConcatVecEnv
     from plantsim.envs import CISVecEnv
 
     ppo = from_dict(PPOConfig, args["ppo"])

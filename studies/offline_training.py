@@ -40,7 +40,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.ppo import CISPPO, PPOConfig, check_memory
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig, check_memory
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
 from plantsim.io import CorruptFileError, read_json, seal, write_csv_atomic, write_json_atomic
@@ -256,7 +257,7 @@ def train_and_evaluate_group(
     Raises:
         ConfigError: ``seeds`` is empty or ``agent_dirs`` has another length.
     """
-    from controllers.batched_ppo import BatchedPPO
+    from controllers.batched import BatchedPPO
 
     seeds, agent_dirs = list(args["seeds"]), list(args["agent_dirs"])
     if not seeds or len(agent_dirs) != len(seeds):

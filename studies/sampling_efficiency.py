@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.ppo import PPOConfig
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError, to_dict
 from plantsim.envs import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic

@@ -1,4 +1,4 @@
-"""Tests of controllers.batched_ppo: SB3's PPO to rounding, seeds independent, SB3 exports."""
+"""Tests of controllers.batched: SB3's PPO to rounding, seeds independent, SB3 exports."""
 
 from __future__ import annotations
 
@@ -16,18 +16,13 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from controllers import batched_ppo
-from controllers.batched_ppo import (
-    BatchedPPO,
-    Rollout,
-    _Adam,
-    _ppo_grads,
-    _RewardScales,
-    _Stack,
-    compute_gae,
-    resolve_mlp,
-)
-from controllers.ppo import CISPPO, PPOConfig, RewardNormalizer
+from controllers.batched import BatchedPPO, Rollout, compute_gae, resolve_mlp
+from controllers.batched import mlp as mlp_mod
+from controllers.batched.mlp import StackedMLP
+from controllers.batched.optim import FlatAdam, ppo_loss_grads
+from controllers.ppo import CISPPO, RewardNormalizer
+from controllers.ppo_config import PPOConfig
+from controllers.reward_scale import ReturnScale
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv, EnvConfig, scale_state
@@ -73,11 +68,11 @@ def _trainer(
 
 
 needs_c = pytest.mark.skipif(
-    batched_ppo._mlp_fast is None, reason="controllers._mlp_fast is not built (pip install -e .)"
+    mlp_mod._mlp_fast is None, reason="controllers._mlp_fast is not built (pip install -e .)"
 )
 MLPS = [pytest.param("c", marks=needs_c), "torch"]
 # every instruction-set path of the C kernels this CPU runs (the generic one always)
-C_PATHS = list(batched_ppo._mlp_fast.paths()) if batched_ppo._mlp_fast is not None else []
+C_PATHS = list(mlp_mod._mlp_fast.paths()) if mlp_mod._mlp_fast is not None else []
 
 
 def _max_diff(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> float:
@@ -235,7 +230,7 @@ def test_reward_scaling_is_reward_normalizers_bit_for_bit() -> None:
     dones = np.zeros((T, S, n), bool)
     dones[19::20] = True
     dones[7, 1, 3] = True
-    ours = _RewardScales(S, n, 0.99)
+    ours = ReturnScale(S, n, 0.99)
     theirs = [RewardNormalizer(_Rewards(rewards[:, j], dones[:, j]), 0.99) for j in range(S)]
     for w in theirs:
         w.reset()
@@ -246,9 +241,9 @@ def test_reward_scaling_is_reward_normalizers_bit_for_bit() -> None:
             assert got.dtype == want.dtype and np.array_equal(got[j], want), (t, j)
     for j, w in enumerate(theirs):
         assert (ours.mean[j], ours.var[j], ours.count[j]) == (
-            w.ret_rms.mean,
-            w.ret_rms.var,
-            w.ret_rms.count,
+            w.scale.mean[0],
+            w.scale.var[0],
+            w.scale.count[0],
         )
 
 
@@ -279,7 +274,7 @@ def test_loss_gradients_are_autograds_of_sb3s_loss() -> None:
     ent = -(0.5 + 0.5 * math.log(2 * math.pi) + th.log(std)).sum(-1).mean(1)
     loss = pg + cfg.ent_coef * ent + cfg.vf_coef * ((returns - v) ** 2).mean(1)
     want = th.autograd.grad(loss.sum(), (m, v, s))
-    got = _ppo_grads(mean, values, log_std, actions, old, adv, returns, cfg)
+    got = ppo_loss_grads(mean, values, log_std, actions, old, adv, returns, cfg)
     for w, x in zip(want, got, strict=True):
         assert w.shape == x.shape
         assert th.allclose(x, w, rtol=1e-5, atol=1e-7), float((x - w).abs().max())
@@ -291,7 +286,7 @@ def test_adam_is_torchs_bit_for_bit() -> None:
     q = p.clone().requires_grad_(True)
     opt = th.optim.Adam([q], lr=1e-3, eps=1e-5)
     grad = th.zeros(300)
-    ours = _Adam(p, grad, 1e-3)
+    ours = FlatAdam(p, grad, 1e-3)
     for _ in range(5):
         grad.copy_(th.randn(300, generator=g))
         q.grad = grad.clone()
@@ -457,7 +452,7 @@ def _reward_venv(n: int, r1: float) -> CISVecEnv:
 
 
 def test_concatenated_envs_train_each_agent_as_alone() -> None:
-    from controllers.batched_ppo import ConcatVecEnv
+    from controllers.batched import ConcatVecEnv
 
     n, r1s = TINY.n_envs, (10_000.0, 3_000.0, 500.0)  # three objectives, one seed (paired)
     env = ConcatVecEnv([_reward_venv(n, r) for r in r1s])
@@ -473,7 +468,7 @@ def test_concatenated_envs_train_each_agent_as_alone() -> None:
 
 
 def test_concatenated_envs_need_equal_spaces() -> None:
-    from controllers.batched_ppo import ConcatVecEnv
+    from controllers.batched import ConcatVecEnv
 
     with pytest.raises(ConfigError, match="at least one"):
         ConcatVecEnv([])
@@ -505,7 +500,7 @@ def test_a_restored_snapshot_continues_the_run_exactly(fmu: bool) -> None:
 
 
 def test_snapshots_of_concatenated_envs_and_their_errors() -> None:
-    from controllers.batched_ppo import ConcatVecEnv
+    from controllers.batched import ConcatVecEnv
 
     def make() -> BatchedPPO:
         env = ConcatVecEnv([_reward_venv(2, 10_000.0), _reward_venv(2, 500.0)])
@@ -553,7 +548,7 @@ def test_c_kernels_equal_the_torch_stack_to_rounding(
 ) -> None:
     nets = {}
     for mlp in ("torch", "c"):
-        net = _Stack(S, 2, hidden, n_u, mlp, path if mlp == "c" else None)
+        net = StackedMLP(S, 2, hidden, n_u, mlp, path if mlp == "c" else None)
         th.manual_seed(0)
         net.flat.normal_(0.0, 0.3)  # weights large enough that tanh saturates somewhere
         nets[mlp] = net
@@ -575,7 +570,7 @@ def test_c_kernels_equal_the_torch_stack_to_rounding(
     # a one-off batch size (cache=False) gets its own plan, same numbers
     again = nets["c"].forward(obs, cache=False)[0]
     assert th.equal(again, m_c)
-    assert batched_ppo._mlp_fast.path_of(nets["c"]._last.plan) == path
+    assert mlp_mod._mlp_fast.path_of(nets["c"]._last.plan) == path
 
 
 @needs_c
@@ -584,7 +579,7 @@ def test_each_c_path_trains_seeds_together_as_apart(
     path: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # bit for bit holds within one path (one binary, one instruction set)
-    monkeypatch.setenv(batched_ppo.MLP_PATH_ENV, path)
+    monkeypatch.setenv(mlp_mod.MLP_PATH_ENV, path)
     together = _trainer([3, 4], mlp="c")
     assert together.mlp_path == path
     scores = together.train(4)
@@ -595,25 +590,25 @@ def test_each_c_path_trains_seeds_together_as_apart(
 
 @needs_c
 def test_c_paths_are_chosen_from_the_cpu(monkeypatch: pytest.MonkeyPatch) -> None:
-    paths = batched_ppo._mlp_fast.paths()
+    paths = mlp_mod._mlp_fast.paths()
     assert paths[-1] == "generic" and set(paths) <= {"avx512", "avx2", "generic"}
-    monkeypatch.delenv(batched_ppo.MLP_PATH_ENV, raising=False)
-    assert batched_ppo.default_mlp_path() == paths[0]  # the fastest this CPU runs
+    monkeypatch.delenv(mlp_mod.MLP_PATH_ENV, raising=False)
+    assert mlp_mod.default_mlp_path() == paths[0]  # the fastest this CPU runs
     # auto takes the C kernels only on a path known to beat torch
-    want = "c" if paths[0] in batched_ppo.C_FASTER_THAN_TORCH else "torch"
+    want = "c" if paths[0] in mlp_mod.C_FASTER_THAN_TORCH else "torch"
     assert resolve_mlp("auto", (64, 64)) == want
-    monkeypatch.setenv(batched_ppo.MLP_PATH_ENV, "generic")
-    assert batched_ppo.default_mlp_path() == "generic"
+    monkeypatch.setenv(mlp_mod.MLP_PATH_ENV, "generic")
+    assert mlp_mod.default_mlp_path() == "generic"
     assert resolve_mlp("auto", (64, 64)) == "torch"  # generic is slower than torch
     assert resolve_mlp("c", (64, 64)) == "c"  # asked for explicitly, it runs
-    monkeypatch.setenv(batched_ppo.MLP_PATH_ENV, "sse9")
+    monkeypatch.setenv(mlp_mod.MLP_PATH_ENV, "sse9")
     with pytest.raises(ConfigError, match="PLANTSIM_MLP_PATH='sse9' is not a path"):
-        batched_ppo.default_mlp_path()
+        mlp_mod.default_mlp_path()
     with pytest.raises(ValueError, match="unknown C kernels' path 'sse9'; built: "):
-        _Stack(1, 2, (16,), 1, "c", "sse9").forward(th.zeros(1, 3, 2))
+        StackedMLP(1, 2, (16,), 1, "c", "sse9").forward(th.zeros(1, 3, 2))
     for missing in {"avx512", "avx2"} - set(paths):  # built, but this CPU cannot run it
         with pytest.raises(ValueError, match=f"path '{missing}' needs instructions this CPU"):
-            _Stack(1, 2, (16,), 1, "c", missing).forward(th.zeros(1, 3, 2))
+            StackedMLP(1, 2, (16,), 1, "c", missing).forward(th.zeros(1, 3, 2))
 
 
 @needs_c
@@ -628,7 +623,7 @@ def test_c_and_torch_backends_train_alike() -> None:
 def test_mlp_backend_choice() -> None:
     assert resolve_mlp("torch", (64, 64)) == "torch"
     assert resolve_mlp("auto", (16, 8)) == "torch"  # 8 is not a multiple of 16
-    if batched_ppo._mlp_fast is not None:
+    if mlp_mod._mlp_fast is not None:
         assert resolve_mlp("c", (32,)) == "c"
     with pytest.raises(ConfigError, match="net_arch \\(16, 8\\) has a hidden size"):
         resolve_mlp("c", (16, 8))

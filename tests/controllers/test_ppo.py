@@ -11,7 +11,8 @@ import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from controllers.base import Controller
-from controllers.ppo import CISPPO, PPOConfig, _NumpyActor
+from controllers.ppo import CISPPO, _NumpyActor
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISEnv, CISVecEnv, EnvConfig, scale_action, scale_state
@@ -93,7 +94,7 @@ def test_reward_normalizer_is_sb3_vec_normalize_bit_for_bit() -> None:
     ours = _agent()
     assert ref.train(8) == ours.train(8)
     assert ref.parameters_digest() == ours.parameters_digest()
-    assert float(sb3.ret_rms.var) == float(ours._venv.ret_rms.var)
+    assert float(sb3.ret_rms.var) == float(ours._venv.scale.var[0])
 
 
 def test_controller_adapter_and_save_load(tmp_path: Path) -> None:
@@ -232,7 +233,8 @@ def test_initial_weights_depend_on_the_seed_only_not_on_torch_threads() -> None:
     # SB3's orthogonal init gives other bits on 2 threads than on 1; CISPPO builds on one thread
     import torch as th
 
-    from controllers.ppo import CISPPO, PPOConfig
+    from controllers.ppo import CISPPO
+    from controllers.ppo_config import PPOConfig
     from plantsim.cstr import CSTR_SPEC
 
     before = th.get_num_threads()
@@ -248,7 +250,7 @@ def test_initial_weights_depend_on_the_seed_only_not_on_torch_threads() -> None:
 
 
 def test_sizes_the_machine_cannot_hold_are_refused_before_any_work(monkeypatch) -> None:
-    from controllers import ppo as ppo_mod
+    from controllers import ppo_config
     from plantsim.config import ConfigError, from_dict
 
     with pytest.raises(ConfigError, match=r"batch_size = 1000000000 must be <= n_envs \* "):
@@ -264,9 +266,9 @@ def test_sizes_the_machine_cannot_hold_are_refused_before_any_work(monkeypatch) 
     tasks = [
         Task(f"t{i}", "f", {"ppo": {"seed": 0}, "seeds": list(range(10))}, 1) for i in range(3)
     ]
-    monkeypatch.setattr(ppo_mod, "available_memory", lambda: 2.5 * cfg.memory_estimate(10))
+    monkeypatch.setattr(ppo_config, "available_memory", lambda: 2.5 * cfg.memory_estimate(10))
     _check_task_memory(tasks, workers=2)  # 2 tasks of 10 agents fit in 2.5 tasks' worth
     with pytest.raises(ConfigError, match=r"3 training task\(s\) side by side, the largest of 10"):
         _check_task_memory(tasks, workers=3)
-    monkeypatch.setattr(ppo_mod, "available_memory", lambda: None)  # unknown: not refused
+    monkeypatch.setattr(ppo_config, "available_memory", lambda: None)  # unknown: not refused
     _check_task_memory(tasks, workers=3)

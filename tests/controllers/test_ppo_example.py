@@ -7,7 +7,8 @@ import textwrap
 
 import torch as th
 
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch

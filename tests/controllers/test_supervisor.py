@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from controllers.lqr import LQRController
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from controllers.safety import (
     CasadiPredictor,
     FMUModel,

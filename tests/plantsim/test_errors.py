@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.ppo import PPOConfig
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError
 from plantsim.economics import SteadyStateError
 from plantsim.errors import PlantsimError

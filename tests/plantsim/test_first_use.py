@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import plantsim.io
-from controllers.ppo import PPOConfig
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISEnv, CISVecEnv, SafeSet

@@ -100,7 +100,7 @@ def test_atomic_json_and_corrupt_detection(tmp_path: Path) -> None:
 
 def test_config_floats_are_finite_and_seeds_in_range() -> None:
     """A value no library can take is refused when the config is built, naming the field."""
-    from controllers.ppo import PPOConfig
+    from controllers.ppo_config import PPOConfig
     from plantsim.config import MAX_SEED
     from studies.offline_training import OfflineTrainingConfig
 

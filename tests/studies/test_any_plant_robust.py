@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import CISVecEnv
 from plantsim.invariance import CISConfig, FitConfig

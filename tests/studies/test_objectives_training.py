@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 import torch as th
 
-from controllers.batched_ppo import BatchedPPO
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.batched import BatchedPPO
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv

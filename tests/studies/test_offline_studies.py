@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 import torch as th
 
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import EnvConfig

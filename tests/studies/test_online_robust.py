@@ -8,7 +8,8 @@ from unittest.mock import ANY
 import numpy as np
 import pytest
 
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from controllers.robust import ModelLinearizer
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.ppo import CISPPO, PPOConfig
+from controllers.ppo import CISPPO
+from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import CISVecEnv, EnvConfig

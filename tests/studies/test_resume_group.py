@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch as th
 
-from controllers.ppo import PPOConfig
+from controllers.ppo_config import PPOConfig
 from plantsim.config import to_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import EnvConfig

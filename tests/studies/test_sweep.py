@@ -339,7 +339,8 @@ def test_a_copied_or_moved_results_folder_is_still_recognized(tmp_path: Path) ->
 def test_concurrent_saves_into_one_agent_folder_all_succeed(tmp_path: Path) -> None:
     import threading
 
-    from controllers.ppo import CISPPO, PPOConfig
+    from controllers.ppo import CISPPO
+    from controllers.ppo_config import PPOConfig
     from plantsim.cstr import CSTR_SPEC
 
     agent = CISPPO(None, CSTR_SPEC, PPOConfig(seed=0))
