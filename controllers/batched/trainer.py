@@ -106,9 +106,10 @@ class BatchedPPO:
         spec: the plant spec (for exporting agents that act in physical units).
         config: hyperparameters shared by all agents; ``config.seed`` is ignored (``seeds``).
         seeds: one seed per agent (non-negative integers).
-        mlp: the networks' backend, one of :data:`MLP_BACKENDS` (see :func:`resolve_mlp`).
+        mlp: the networks' backend, one of :data:`~controllers.batched.mlp.MLP_BACKENDS` (see
+            :func:`~controllers.batched.mlp.resolve_mlp`).
         mlp_path: with the C kernels, their instruction-set path (one of those the CPU runs);
-            ``None``: :func:`default_mlp_path`.
+            ``None``: :func:`~controllers.batched.mlp.default_mlp_path`.
 
     Raises:
         ConfigError: no seeds, a negative or non-integer seed, a ``venv`` of the wrong size
@@ -126,10 +127,11 @@ class BatchedPPO:
     ) -> None:
         self.spec, self.config = spec, config
         self.mlp = resolve_mlp(mlp, config.net_arch)
-        """The networks' backend in use, ``"c"`` or ``"torch"`` (see :data:`MLP_BACKENDS`)."""
+        """The networks' backend in use, ``"c"`` or ``"torch"`` (see
+        :data:`~controllers.batched.mlp.MLP_BACKENDS`)."""
         self.mlp_path = resolve_mlp_path(self.mlp, mlp_path)
         """The C kernels' instruction-set path with ``mlp="c"`` (``mlp_path``, else
-        :func:`default_mlp_path`), else ``None``."""
+        :func:`~controllers.batched.mlp.default_mlp_path`), else ``None``."""
         self.seeds = [_check_seed(s) for s in seeds]
         if not self.seeds:
             raise ConfigError("BatchedPPO needs at least one seed, got none")
@@ -272,9 +274,9 @@ class BatchedPPO:
         type and size, config and seeds) followed by ``train(m)`` equals ``train(m)`` here (tested,
         bit for bit). Holds the weights, Adam moments, reward statistics, random streams, episode
         scores and the env's state: its initial-state samplers and current states. The env must be
-        a :class:`~plantsim.envs.CISVecEnv` or a :class:`ConcatVecEnv` of them, every instance at
-        the start of an episode (the case after every rollout when episodes last ``n_steps``
-        steps and do not terminate early, as in all the studies).
+        a :class:`~plantsim.envs.CISVecEnv` or a :class:`~controllers.batched.ConcatVecEnv` of
+        them, every instance at the start of an episode (the case after every rollout when
+        episodes last ``n_steps`` steps and do not terminate early, as in all the studies).
 
         The snapshot is a tree of dicts, lists, strings, numbers, booleans, None and numpy arrays
         of numbers or booleans only (torch tensors and random states as arrays), so it can be
@@ -408,9 +410,8 @@ class BatchedPPO:
                     eps[j].normal_(generator=g)
                 std = self._net.log_std.exp()  # SB3: ones_like(mean) * exp (the same numbers)
                 actions = mean + eps * std
-                log_prob = (-((actions - mean) ** 2) / (2 * std**2) - std.log() - LOG_SQRT_2PI).sum(
-                    -1
-                )
+                log_density = -((actions - mean) ** 2) / (2 * std**2) - std.log() - LOG_SQRT_2PI
+                log_prob = log_density.sum(-1)
             a = actions.numpy()
             clipped = np.minimum(np.maximum(a, self._act_low), self._act_high)  # = np.clip
             new_obs, raw, done_flat, infos = self.venv.step(clipped.reshape(S * n, n_u))
