@@ -103,10 +103,11 @@ class _TimedPolicy:
 def agent_beside_mpc(rcis: Any, agent: Any, x0s: np.ndarray, steps: int) -> dict[str, Any]:
     """Per-step cost of MPC alone and of agent + supervisor on the same episodes and w draws."""
     from controllers.lqr import LQRController
+    from controllers.safety import make_check
     from controllers.supervisor import SafetySupervisor
     from plantsim.cstr import CSTR_SPEC
     from plantsim.disturbance import UniformDisturbance
-    from studies.online_robust import make_check
+    from plantsim.plant_config import resolve_plant
 
     Rr = rcis.polytope
     model = cstr_model()
@@ -118,7 +119,10 @@ def agent_beside_mpc(rcis: Any, agent: Any, x0s: np.ndarray, steps: int) -> dict
         run_closed_loop(plant, mpc, x0, steps, disturbance=dist, rng=np.random.default_rng([7, e]))
     t_mpc = np.array([r.act_time for r in mpc.records])
     sup = SafetySupervisor(
-        make_check("closed-form", Rr), agent, rcis, backup_controller=LQRController(model)
+        make_check("closed-form", Rr, plant=resolve_plant()),
+        agent,
+        rcis,
+        backup_controller=LQRController(model),
     )
     policy = _TimedPolicy(agent)
     total, safe, updates = [], [], 0

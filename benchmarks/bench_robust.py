@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.robust import (
+from controllers.safety import (
     AffinePrediction,
     CasadiLinearizer,
     ClosedFormCheck,

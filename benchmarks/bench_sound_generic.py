@@ -6,7 +6,7 @@ Workload: N seeded (x, u) uniform in X x U of each plant, the region ``X`` itsel
 the default enclosure settings (``CISConfig()``), and the widening the studies use (Van de Vusse
 ``"failed"``, the CSTR ``"all"``). Plants: the Van de Vusse reactor and the CSTR's *definition*
 (``get_plant("cstr").sensitivity_model()``, derived interval bounds; not the hand-written CSTR
-model), both as :class:`controllers.robust.SoundCheck` with ``backend="numpy"`` (the baseline)
+model), both as :class:`controllers.safety.SoundCheck` with ``backend="numpy"`` (the baseline)
 and ``backend="generated"`` (:mod:`controllers.sound_codegen`); for reference the hand-written
 CSTR C code (``_robust_fast``) on the CSTR's own model.
 
@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from controllers import sound_codegen as sg
-from controllers.robust import CSTRSensitivityModel, SoundCheck, _robust_fast
+from controllers.safety import CSTRSensitivityModel, SoundCheck
+from plantsim import native
 from plantsim.invariance import CISConfig
 from plantsim.plants import get_plant
 from plantsim.sets import Polytope
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             "generated": SoundCheck(R, model, config=cfg, widen=widen, backend="generated"),
             "numpy": SoundCheck(R, model, config=cfg, widen=widen, backend="numpy"),
         }
-        if name == "cstr" and _robust_fast is not None:
+        if name == "cstr" and native.optional("controllers._robust_fast") is not None:
             checks["hand-written C (CSTR model)"] = SoundCheck(
                 R, CSTRSensitivityModel(), config=cfg, backend="c"
             )

@@ -13,9 +13,9 @@ over interleaved rounds, one core):
 - naive: SB3's ``model.predict(obs, deterministic=True)`` plus ``CasadiModel.step`` (CVODES) and
   ``Polytope.contains`` — what one would write first;
 - baseline (with ``--baseline``): another version of the safe step's three modules —
-  ``controllers/supervisor.py``, ``controllers/safety.py`` and ``controllers/ppo.py`` — on the
-  same workload, with its own agent, check and plant, interleaved with ours: a before/after in
-  one run (``base act`` and ``base check`` are its pieces). ``--baseline HEAD`` takes them from a
+  ``controllers/supervisor.py``, ``controllers/safety/nominal.py`` and ``controllers/ppo.py`` —
+  on the same workload, with its own agent, check and plant, interleaved with ours: a before/after
+  in one run (``base act`` and ``base check`` are its pieces). ``--baseline HEAD`` takes them from a
   git revision (``git show``, read only), a directory takes those of the three it holds, a
   ``.py`` file is a ``supervisor.py`` alone; a module not given is today's. Both start from the
   same agent, so their decisions must agree step for step (printed).
@@ -70,8 +70,14 @@ class _Backup:
         return np.array([300.0])
 
 
-_MODULES = ("safety", "ppo", "supervisor")
-"""The safe step's modules in ``controllers/`` (in import order), as ``--baseline`` swaps them."""
+_MODULES = {
+    "nominal": ("safety/nominal.py", "safety.py"),
+    "ppo": ("ppo.py",),
+    "supervisor": ("supervisor.py",),
+}
+"""The safe step's modules, by their paths in ``controllers/`` (in import order; the nominal
+check's module of a revision before the ``controllers/safety/`` package second), as
+``--baseline`` swaps them."""
 
 
 def _load_module(name: str, path: Path) -> ModuleType:
@@ -88,12 +94,14 @@ def _load_module(name: str, path: Path) -> ModuleType:
 def _baseline_modules(src: str, tmp: Path) -> dict[str, ModuleType]:
     """The baseline's versions of :data:`_MODULES` (see the module docstring); today's module
     for one ``src`` does not hold."""
+    from unittest import mock
+
     import controllers.ppo
-    import controllers.safety
+    import controllers.safety.nominal
     import controllers.supervisor
 
     today = {
-        "safety": controllers.safety,
+        "nominal": controllers.safety.nominal,
         "ppo": controllers.ppo,
         "supervisor": controllers.supervisor,
     }
@@ -102,26 +110,35 @@ def _baseline_modules(src: str, tmp: Path) -> dict[str, ModuleType]:
     if path.is_file():
         files["supervisor"] = path
     elif path.is_dir():
-        files = {n: path / f"{n}.py" for n in _MODULES if (path / f"{n}.py").is_file()}
+        for n, paths in _MODULES.items():
+            held = [path / Path(f).name for f in paths if (path / Path(f).name).is_file()]
+            if held:
+                files[n] = held[0]
         if not files:
-            raise SystemExit(f"--baseline {src}: the folder holds none of {_MODULES} (.py)")
+            names = [Path(f).name for paths in _MODULES.values() for f in paths]
+            raise SystemExit(f"--baseline {src}: the folder holds none of {names}")
     else:  # a git revision
         root = Path(__file__).resolve().parent.parent
-        for n in _MODULES:
-            shown = subprocess.run(
-                ["git", "show", f"{src}:controllers/{n}.py"],
-                cwd=root,
-                capture_output=True,
-                text=True,
-            )
+        for n, paths in _MODULES.items():
+            for f in paths:
+                shown = subprocess.run(
+                    ["git", "show", f"{src}:controllers/{f}"],
+                    cwd=root,
+                    capture_output=True,
+                    text=True,
+                )
+                if shown.returncode == 0:
+                    break
             if shown.returncode != 0:
                 raise SystemExit(
                     f"--baseline {src}: not a file, a folder or a git revision holding "
-                    f"controllers/{n}.py ({shown.stderr.strip()})"
+                    f"controllers/{paths[0]} ({shown.stderr.strip()})"
                 )
             files[n] = tmp / f"{n}.py"
             files[n].write_text(shown.stdout)
-    return {n: _load_module(n, files[n]) if n in files else today[n] for n in _MODULES}
+    # the baseline's check module registers nothing: ours stays the registered "nominal"
+    with mock.patch("controllers.safety.registry.register_check"):
+        return {n: _load_module(n, files[n]) if n in files else today[n] for n in _MODULES}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,8 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         "--baseline",
         default=None,
         metavar="REV|DIR|FILE",
-        help="another version of supervisor.py, safety.py and ppo.py to time beside ours: a git "
-        "revision (e.g. HEAD), a folder holding them, or a supervisor.py alone",
+        help="another version of supervisor.py, safety/nominal.py and ppo.py to time beside ours: "
+        "a git revision (e.g. HEAD), a folder holding them, or a supervisor.py alone",
     )
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)  # states leaving the stand-in band
@@ -225,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         # the same workload from the same start: its own agent (the updates at unsafe steps
         # change it), check (its model instance's state) and plant
         b_agent = base["ppo"].CISPPO(None, CSTR_SPEC)
-        b_safety = base["safety"]
+        b_safety = base["nominal"]
         b_check = b_safety.NominalCheck(b_safety.FMUModel(cstr_plant(allow_outside=True)), R)
         b_sup = base["supervisor"].SafetySupervisor(b_check, b_agent, _Backup())
         b_plant = cstr_plant()

@@ -1,8 +1,9 @@
 /*
  * controllers._robust_fast: the CSTR's worst-case checks row by row in C.
  *
- * A line-by-line transcription of the numpy reference in controllers/robust.py for the paper's
- * CSTR (2 states, 1 input, 2 additive disturbances):
+ * A line-by-line transcription of the numpy reference in controllers/safety/ (sound.py,
+ * closed_form.py, linearizers.py) for the paper's CSTR (2 states, 1 input, 2 additive
+ * disturbances):
  *
  *   enclosure()   affine_enclosure() with CSTRSensitivityModel: the DP5 centre x_c, its
  *                 sensitivity S_c and the sound remainder bound rho (the Picard a-priori boxes,
@@ -767,7 +768,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_robust_fast",
-    "The CSTR's worst-case checks row by row in C (see controllers/robust.py).", -1, methods,
+    "The CSTR's worst-case checks row by row in C (see controllers/safety/).", -1, methods,
     NULL, NULL, NULL, NULL,
 };
 

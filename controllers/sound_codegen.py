@@ -1,8 +1,8 @@
 """The sound check of any plant definition in generated C, compiled at run time.
 
-:class:`controllers.robust.SoundCheck` is hand-written C for the paper's CSTR
+:class:`controllers.safety.SoundCheck` is hand-written C for the paper's CSTR
 (:mod:`controllers._robust_fast`) and the numpy reference
-:func:`~controllers.robust.affine_enclosure` for everything else, whose cost is numpy's overhead on
+:func:`~controllers.safety.affine_enclosure` for everything else, whose cost is numpy's overhead on
 tiny arrays. This module turns a plant definition's
 :class:`~plantsim.plants.base.DerivedSensitivityModel` into one C translation unit, compiles it
 with the system C compiler and runs the check from it, one row at a time:
@@ -20,8 +20,8 @@ with the system C compiler and runs the check from it, one row at a time:
   (written as exact hexadecimal literals), NaN for "undefined" and ``[-inf, inf]`` for every
   output of a box where any output or input is NaN, the same domain tests and interior-extremum
   rules (``controllers/_sound_intervals.h``);
-* **the algorithm** — :func:`~controllers.robust.affine_enclosure` and the margin of
-  :meth:`~controllers.robust.SoundCheck.check` for ``n_x``, ``n_u``, ``n_w`` fixed at compile time,
+* **the algorithm** — :func:`~controllers.safety.affine_enclosure` and the margin of
+  :meth:`~controllers.safety.SoundCheck.check` for ``n_x``, ``n_u``, ``n_w`` fixed at compile time,
   following the numpy reference operation by operation (``controllers/_sound_generic.h``; the
   CSTR's ``_robust_fast.c`` is the same algorithm for 2 x 2). As there, the growth bound's Taylor
   remainder is taken at each row's own norm (numpy: at the batch's largest; equal for one row,

@@ -45,7 +45,7 @@ class AdversarialDisturbance:
 
     The closed-loop runner calls it with the applied input (``needs_input``). ``check`` is any
     object with ``check(x, u) -> verdict`` whose ``w_worst`` has shape ``(1, n_w)`` — e.g. a
-    robust check of :mod:`controllers.robust`; it is the supervisor's *model* of the worst case,
+    robust check of :mod:`controllers.safety`; it is the supervisor's *model* of the worst case,
     evaluated again here (the plant still integrates the true nonlinear response to that ``w``).
     For the linearized checks this is the worst ``w`` *of the linearization*, which need not be
     the plant's (see :class:`WorstCaseDisturbance`).

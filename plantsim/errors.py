@@ -213,7 +213,7 @@ class ReferenceSolverError(PlantsimError, RuntimeError):
 class WorstCaseError(PlantsimError, RuntimeError):
     """The worst-case problem could not be solved (solver status not optimal).
 
-    Raised by ``controllers.robust``.
+    Raised by ``controllers.safety``.
     """
 
 

@@ -32,7 +32,7 @@ objective's config gives one) its :class:`~plantsim.plants.base.ZoneSpec`, the e
 over ``R_r`` the NLP of :func:`plantsim.economics.plant_economic_steady_state` (the CSTR keeps
 its closed-form starts). A plant without an economic cost is refused before any training, with
 the plant and what it lacks named. The supervisor's check, the LQR backup and the models are
-the plant's (:func:`studies.online_robust.make_check`; the CSTR keeps its fast paths and its
+the plant's (:func:`controllers.safety.make_check`; the CSTR keeps its fast paths and its
 numbers).
 """
 
@@ -47,7 +47,9 @@ from typing import Any
 
 import numpy as np
 
+from controllers.plant_models import backup_lqr, controller_model, is_cstr, model_plant
 from controllers.ppo import CISPPO, PPOConfig
+from controllers.safety import make_check
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
@@ -71,14 +73,7 @@ from studies.common import (
     sample_std,
 )
 from studies.offline_training import plant_args, task_plant
-from studies.online_robust import (
-    _load_rcis,
-    _model_plant,
-    backup_lqr,
-    controller_model,
-    is_cstr,
-    make_check,
-)
+from studies.online_robust import _load_rcis
 from studies.online_stability import run_online
 from studies.runner import Trajectory, run_closed_loop
 from studies.sweep import Task, configure_backend, make_backend, run_sweep, sweep_task
@@ -506,7 +501,7 @@ def _run_mpc(
     objective = None if rp.config.is_default else make_objective("economic", plant=rp.definition)
     row_extra = _row_extra_for(rp)
     out: dict[str, Any] = {}
-    plant = _model_plant(rp)
+    plant = model_plant(rp)
     for name, supervised in (("mpc", False), ("mpc+supervisor", True)):
         mpc = EconomicMPC(model, rcis.polytope, MPCConfig(horizon=cfg.mpc_horizon), backup=rcis,
                           objective=objective)  # fmt: skip
@@ -655,7 +650,7 @@ def _fig9(
     names = [k for k in ("economic", "economic-zone") if k in controllers] or [
         k for k, c in controllers.items() if c["kind"] == "rl"
     ][:2]
-    plant, check = _model_plant(rp), make_check(cfg.check, rcis.polytope, plant=rp)
+    plant, check = model_plant(rp), make_check(cfg.check, rcis.polytope, plant=rp)
     lqr = backup_lqr(rp)
     runs: dict[str, list[Trajectory]] = {}
     for k in names:

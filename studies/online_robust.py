@@ -33,16 +33,16 @@ the same starts and disturbance draws under each check), ``config.json``, ``arms
 **Any plant.** ``plant`` (``--plant NAME --fmu PATH --param NAME=VALUE --binding FILE``) picks
 the plant; a plant other than the paper's CSTR reads its sets, agents and results under
 ``results/plants/<label>/`` and a set file of another plant is refused before any work. Every
-check then runs on that plant (:func:`make_check`):
+check then runs on that plant (:func:`controllers.safety.make_check`):
 
 * the paper's CSTR (any parameters, e.g. ``--param UA=40000``) keeps its fast paths — the
   sound check in C (``controllers/_robust_fast.c``, on
-  :class:`~controllers.robust.CSTRSensitivityModel` with the plant's parameters),
-  :class:`~controllers.robust.HybridLinearizer` on request, the hand-written CasADi model for
+  :class:`~controllers.safety.CSTRSensitivityModel` with the plant's parameters),
+  :class:`~controllers.safety.HybridLinearizer` on request, the hand-written CasADi model for
   the LQR backup — so the paper CSTR's numbers are unchanged;
 * any other plant takes the generic paths: closed form and MILP on
-  :class:`~controllers.robust.FMULinearizer` (central differences of a second FMU instance) or
-  :class:`~controllers.robust.CasadiLinearizer`, the nominal check on a second FMU instance, the
+  :class:`~controllers.safety.FMULinearizer` (central differences of a second FMU instance) or
+  :class:`~controllers.safety.CasadiLinearizer`, the nominal check on a second FMU instance, the
   sound check's numpy backend on the definition's
   :class:`~plantsim.plants.base.DerivedSensitivityModel` (interval bounds of the first and
   second derivatives from its CasADi expression graph; boxes widened per failing dimension,
@@ -63,8 +63,18 @@ from typing import Any
 
 import numpy as np
 
+from controllers.plant_models import backup_lqr, model_plant
 from controllers.ppo import CISPPO
-from controllers.safety import FMUModel, NominalCheck, SafetyCheck, scaled_margin
+from controllers.safety import (
+    CHECKS,
+    LINEARIZERS,
+    SafetyCheck,
+    available_checks,
+    check_entry,
+    make_check,
+    resolve_linearizer,
+    scaled_margin,
+)
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.disturbance import (
@@ -93,24 +103,10 @@ from studies.common import (
 from studies.evaluation import EvalConfig, failure_rate
 from studies.online_stability import run_online
 
-__all__ = [
-    "DISTURBANCE_NOTES",
-    "PAPER",
-    "OnlineRobustConfig",
-    "add_cli",
-    "backup_lqr",
-    "controller_model",
-    "is_cstr",
-    "main",
-    "make_check",
-    "sensitivity_model",
-]
+__all__ = ["DISTURBANCE_NOTES", "PAPER", "OnlineRobustConfig", "add_cli", "main"]
 
 STUDY = "online-robust"
-CHECKS = ("sound", "closed-form", "milp", "nominal")
 DISTURBANCES = ("uniform", "adversarial", "worst")
-LINEARIZERS = ("auto", "model", "fmu", "hybrid", "casadi")
-"""The closed form's and the MILP's linearizations (:func:`make_check`)."""
 DISTURBANCE_NOTES = {
     "uniform": "w_k uniform in W each step (paper Sec. 6.2), the same seeded draws in every arm",
     "adversarial": (
@@ -167,7 +163,8 @@ class OnlineRobustConfig:
     """The search of the ``worst`` disturbance (part of the ``worst`` arms' identity only)."""
     linearizer: str = "auto"
     """The linearization of the closed form, the MILP and the ``adversarial`` disturbance
-    (:data:`LINEARIZERS`, :func:`make_check`; part of those arms' identity only)."""
+    (:data:`~controllers.safety.LINEARIZERS`, :func:`~controllers.safety.make_check`; part of
+    those arms' identity only)."""
     agent: str = ""
     """A saved RCIS-trained agent; empty: run 1 of ``<out>/robust/offline-training/<preset>``."""
     without_agent: str = ""
@@ -204,7 +201,7 @@ class OnlineRobustConfig:
                     f"OnlineRobustConfig.{name} must be >= 1, got {getattr(self, name)}"
                 )
         for name, given, valid in (
-            ("checks", self.checks, CHECKS),
+            ("checks", self.checks, available_checks()),
             ("disturbances", self.disturbances, DISTURBANCES),
         ):
             bad = [g for g in given if g not in valid]
@@ -245,155 +242,10 @@ class OnlineRobustConfig:
         )
 
 
-def is_cstr(plant: ResolvedPlant | None) -> bool:
-    """Whether ``plant`` is the paper's CSTR (any parameters, FMU or binding): the plant whose
-    checks have fast paths (the C sound check, :class:`~controllers.robust.HybridLinearizer`)."""
-    return plant is None or plant.name == "cstr"
-
-
-def _cstr_params(plant: ResolvedPlant | None) -> Any:
-    """The CSTR parameters of ``plant`` (None for the paper's: the fast paths' own defaults)."""
-    if plant is None or plant.config.is_default:
-        return None
-    from plantsim.cstr import CSTRParameters
-
-    return CSTRParameters(**plant.parameters)
-
-
-def _model_plant(plant: ResolvedPlant | None) -> Any:
-    """A fresh FMU instance reserved for a check's predictions (never the loop's plant)."""
-    if plant is None or plant.config.is_default:
-        from plantsim.fmu_plant import cstr_plant
-
-        return cstr_plant()
-    return plant.plant()
-
-
-def controller_model(plant: ResolvedPlant | None = None) -> Any:
-    """The CasADi model the controllers use (LQR backup, MPC, CasADi linearizer): for the CSTR
-    the hand-written :func:`plantsim.model.cstr_model` with the plant's parameters (the numbers
-    of earlier runs unchanged), for any other plant its definition's model."""
-    if is_cstr(plant):
-        from plantsim.model import cstr_model
-
-        params = _cstr_params(plant)
-        if params is None:
-            return cstr_model()
-        return cstr_model(params, dt=plant.spec.dt)  # type: ignore[union-attr]
-    return plant.model()  # type: ignore[union-attr]
-
-
-def backup_lqr(plant: ResolvedPlant | None = None) -> Any:
-    """The supervisor's backup controller: the saturated LQR of
-    :func:`controllers.lqr.default_lqr_config` on :func:`controller_model`."""
-    from controllers.lqr import LQRController, default_lqr_config
-
-    if is_cstr(plant):
-        return LQRController(controller_model(plant))
-    return LQRController(controller_model(plant), default_lqr_config(plant.spec))  # type: ignore
-
-
-def sensitivity_model(plant: ResolvedPlant | None = None) -> Any:
-    """The sound check's model: for the CSTR its closed forms with the plant's parameters
-    (:class:`~controllers.robust.CSTRSensitivityModel`, which the C backend runs), for any other
-    plant its :class:`~plantsim.plants.base.DerivedSensitivityModel` (numpy backend)."""
-    from controllers import robust
-
-    if is_cstr(plant):
-        params = _cstr_params(plant)
-        if params is None:
-            return robust.CSTRSensitivityModel()
-        return robust.CSTRSensitivityModel(params, plant.spec)  # type: ignore[union-attr]
-    return plant.definition.sensitivity_model()  # type: ignore[union-attr]
-
-
-def resolve_linearizer(linearizer: str, plant: ResolvedPlant | None) -> str:
-    """``"auto"`` made concrete: the CSTR's C model (``"model"``) for the CSTR on its own FMU,
-    the FMU's step with the C sensitivity (``"hybrid"``) for the CSTR on a given FMU or binding
-    (the prediction is then that FMU's), else the FMU's central differences (``"fmu"``); other
-    names are returned as given (validated).
-
-    Raises:
-        ConfigError: an unknown name, or ``"model"``/``"hybrid"`` for a plant other than the
-            CSTR or without the built C extension.
-    """
-    from controllers import robust
-
-    if linearizer not in LINEARIZERS:
-        raise ConfigError(
-            f"unknown linearizer {linearizer!r}; choose one of: {', '.join(LINEARIZERS)}"
-        )
-    c_ok = is_cstr(plant) and robust._robust_fast is not None
-    if linearizer == "auto":
-        if not c_ok:
-            return "fmu"
-        own_fmu = plant is None or not (plant.config.fmu or plant.config.binding)
-        return "model" if own_fmu else "hybrid"  # a user's CSTR FMU: its own step as x_nom
-    if linearizer in ("model", "hybrid") and not c_ok:
-        why = (
-            "the C extension controllers._robust_fast is not built"
-            if is_cstr(plant)
-            else (
-                f"plant {plant.name!r} has none"  # type: ignore[union-attr]
-            )
-        )
-        raise ConfigError(
-            f"the {linearizer} linearizer is the paper CSTR's fast path (its C model): {why}; "
-            "use 'fmu' or 'casadi'"
-        )
-    return linearizer
-
-
-def make_check(
-    kind: str, region: Any, *, rebuild: bool = False, warm_start: bool | None = None,
-    linearizer: str = "auto", plant: ResolvedPlant | None = None,
-) -> SafetyCheck:  # fmt: skip
-    """A safety check by name for ``plant`` (the paper's CSTR if None), each with its own model
-    instance (never the loop's plant).
-
-    ``linearizer`` (closed form and MILP; :func:`resolve_linearizer`): ``"auto"`` (the default:
-    ``"model"`` for the CSTR on its own FMU, ``"hybrid"`` for the CSTR on a given FMU or
-    binding, else ``"fmu"``), ``"model"`` (state and sensitivity from the
-    CSTR's C model, no FMU call: the fast path), ``"fmu"`` (central differences of the FMU; any
-    plant), ``"hybrid"`` (FMU step + the C sensitivity: the CSTR only) or ``"casadi"`` (the
-    CasADi model's variational equation; any plant). The sound check runs in C for the CSTR and
-    on the plant definition's derived bounds otherwise.
-
-    Raises:
-        ConfigError: an unknown check or linearizer, or a CSTR-only linearizer for another
-            plant.
-    """
-    from controllers import robust
-
-    linearizer = resolve_linearizer(linearizer, plant)
-
-    def lin() -> Any:
-        if linearizer == "model":
-            from plantsim.cstr import CSTR_SPEC
-
-            spec = plant.spec if plant is not None else CSTR_SPEC
-            return robust.ModelLinearizer(spec, _cstr_params(plant))
-        if linearizer == "hybrid":
-            params = _cstr_params(plant)
-            return robust.HybridLinearizer(_model_plant(plant), params)
-        if linearizer == "casadi":
-            return robust.CasadiLinearizer(controller_model(plant))
-        return robust.FMULinearizer(_model_plant(plant))
-
-    if kind == "nominal":
-        return NominalCheck(FMUModel(_model_plant(plant)), region)
-    if kind == "closed-form":
-        return robust.ClosedFormCheck(lin(), region)
-    if kind == "milp":
-        return robust.MILPCheck(lin(), region, rebuild=rebuild, warm_start=warm_start)
-    if kind == "sound":
-        if is_cstr(plant) and _cstr_params(plant) is None:
-            return robust.SoundCheck(region)
-        if is_cstr(plant):
-            return robust.SoundCheck(region, sensitivity_model(plant))  # C, the plant's params
-        # numpy on the derived bounds; "failed" widening: see controllers.robust.affine_enclosure
-        return robust.SoundCheck(region, sensitivity_model(plant), widen="failed")
-    raise ConfigError(f"unknown check {kind!r}; choose one of: {', '.join(CHECKS)}")
+def _study_check(name: str, region: Any, linearizer: str, rp: ResolvedPlant) -> SafetyCheck:
+    """The check ``name`` for ``rp``, on the study's ``linearizer`` where the check takes one."""
+    takes = "linearizer" in check_entry(name).options
+    return make_check(name, region, plant=rp, **({"linearizer": linearizer} if takes else {}))
 
 
 def _load_rcis(path: str, plant: ResolvedPlant | None = None) -> Any:
@@ -548,7 +400,7 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
     search: dict[str, Any] | None = None  # what the worst-case search is, if an arm ran it
     for c, d in _arms(cfg):
         name = f"{c}-{d}"
-        check = checks.setdefault(c, make_check(c, Rr, linearizer=lin, plant=rp))
+        check = checks.setdefault(c, _study_check(c, Rr, lin, rp))
         n = cfg.milp_episodes if c in SLOW_CHECKS else cfg.episodes
         t0 = time.perf_counter()
         episodes_of, dist = disturbance(d)
@@ -603,11 +455,11 @@ def _figures(
     from studies.plots import plot_compared_inputs, plot_compared_states
     from studies.runner import run_closed_loop
 
-    plant, W = _model_plant(rp), rp.spec.W
+    plant, W = model_plant(rp), rp.spec.W
     runs: dict[str, list[Any]] = {}
     for c in [c for c in cfg.checks if c != "milp"]:
         sup = SafetySupervisor(
-            make_check(c, rcis.polytope, linearizer=cfg.linearizer, plant=rp), agent, rcis,
+            _study_check(c, rcis.polytope, cfg.linearizer, rp), agent, rcis,
             replace(cfg.supervisor, max_itr=0),
             backup_controller=lqr, env_config=cfg.env,
         )  # fmt: skip

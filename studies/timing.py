@@ -2,7 +2,7 @@
 
 The paper solved its MILP in Pyomo with Gurobi (i7-10700): 0.20 s per check, about 2 s per online
 update (10 tuples, 10 MILPs), against a sampling time of 6 s. Here each check of
-:mod:`controllers.safety` / :mod:`controllers.robust` — nominal, closed form, the paper's MILP
+:mod:`controllers.safety` — nominal, closed form, the paper's MILP
 kept persistent, the MILP rebuilt every check (what a straightforward Pyomo script does), and the
 sound check — is timed on the same seeded states uniform in ``R_r`` and inputs uniform in ``U``
 (the cost does not depend on the agent), one row per call as online — plus the fast variants:
@@ -16,7 +16,7 @@ update, the paper's values, the MILP-vs-closed-form agreement on every timed cas
 values and the sampling time), ``config.json``.
 
 **Any plant.** ``plant`` (``--plant``, ``--fmu``, ``--param``, ``--binding``) times the checks
-of that plant, on its spec, its RCIS and its model (:func:`studies.online_robust.make_check`).
+of that plant, on its spec, its RCIS and its model (:func:`controllers.safety.make_check`).
 The paper's CSTR (any parameters) times the list above, fast paths included. Another plant has no
 C model (the CSTR's fast paths): its closed form runs on FMU differences, and its row
 ``closed-form-casadi`` times the
@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.safety import make_check, timing_variants
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
@@ -47,43 +48,26 @@ from studies.common import (
     check_study_basics,
     plant_changes,
 )
-from studies.online_robust import _load_rcis, is_cstr, make_check
+from studies.online_robust import _load_rcis
 
 __all__ = ["PAPER", "TimingConfig", "add_cli", "main"]
 
 STUDY = "timing"
 PAPER = {"seconds_per_milp": 0.20, "seconds_per_update": 2.0, "sampling_time_seconds": 6.0}
 """Paper Sec. 6.3 (Pyomo + Gurobi, Intel i7-10700)."""
-KINDS: tuple[tuple[str, str, dict[str, Any]], ...] = (
-    ("nominal", "nominal", {}),
-    ("closed-form", "closed-form", {}),
-    ("closed-form-hybrid", "closed-form", {"linearizer": "hybrid"}),
-    ("closed-form-fmu", "closed-form", {"linearizer": "fmu"}),
-    ("milp", "milp", {}),
-    ("milp-cold", "milp", {"warm_start": False}),
-    ("milp-rebuilt", "milp", {"rebuild": True}),
-    ("sound", "sound", {}),
-)
-"""(name, check, options of :func:`~studies.online_robust.make_check`): the online study's
-checks (closed form and MILP on their default linearization, the CSTR's C model; the persistent
-MILP warm-started from the closed form, its default), the closed form on the hybrid
-linearization (FMU step + C sensitivity) and on FMU central differences, the MILP started cold
-and rebuilt per check. For the paper's CSTR."""
-GENERIC_KINDS: tuple[tuple[str, str, dict[str, Any]], ...] = tuple(
-    ("closed-form-casadi", "closed-form", {"linearizer": "casadi"})
-    if name == "closed-form-hybrid"
-    else (name, kind, opts)
-    for name, kind, opts in KINDS
-    if name != "closed-form-fmu"  # the default linearization of another plant
-)
-""":data:`KINDS` for a plant other than the CSTR: its closed form and MILP on FMU central
-differences (their default there), no hybrid linearization (the CSTR's C sensitivity): the
-closed form on the CasADi variational equation in its place."""
 
 
-def kinds_for(plant: ResolvedPlant | None) -> tuple[tuple[str, str, dict[str, Any]], ...]:
-    """The checks timed for ``plant``: :data:`KINDS` for the CSTR, else :data:`GENERIC_KINDS`."""
-    return KINDS if is_cstr(plant) else GENERIC_KINDS
+def kinds_for(plant: ResolvedPlant) -> tuple[tuple[str, str, dict[str, Any]], ...]:
+    """The checks timed for ``plant``, ``(name, check, options of make_check)``: every
+    registered check's timing rows that apply to it (:func:`controllers.safety.timing_variants`).
+    For the paper's CSTR: the online study's checks (closed form and MILP on their default
+    linearization, the CSTR's C model; the persistent MILP warm-started from the closed form),
+    the closed form on the hybrid linearization (FMU step + C sensitivity) and on FMU central
+    differences, the MILP started cold and rebuilt per check. For another plant: the closed form
+    and MILP on FMU central differences (their default there) and, in the place of the hybrid
+    linearization (the CSTR's C sensitivity), the closed form on the CasADi variational
+    equation."""
+    return timing_variants(plant)
 
 
 @dataclass(frozen=True)

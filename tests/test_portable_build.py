@@ -30,8 +30,8 @@ EQUALITY_TESTS = [
     "tests/controllers/test_batched_ppo.py::test_c_kernels_equal_the_torch_stack_to_rounding",
     "tests/controllers/test_batched_ppo.py::test_each_c_path_trains_seeds_together_as_apart",
     "tests/controllers/test_batched_ppo.py::test_c_paths_are_chosen_from_the_cpu",
-    "tests/controllers/test_robust.py::test_c_sound_check_equals_the_numpy_reference",
-    "tests/controllers/test_robust.py::test_c_closed_form_equals_the_numpy_reference",
+    "tests/controllers/safety/test_worst_case.py::test_c_sound_check_equals_the_numpy_reference",
+    "tests/controllers/safety/test_worst_case.py::test_c_closed_form_equals_the_numpy_reference",
     "tests/plantsim/test_fmu_plant.py",
 ]
 COMPILERS = [pytest.param("gcc", id="gcc")] + [

@@ -5,7 +5,7 @@ disturbance box): a Dormand–Prince 5(4) centre trajectory plus a radius from t
 bound (:func:`growth_bound`) over Picard a-priori enclosures. What is guaranteed, and under which
 assumption, is stated in the :mod:`plantsim.invariance` docstring. The Dormand–Prince
 coefficients and the small batched linear algebra are public because the sound robust check
-(``controllers/robust.py``) reuses them.
+(``controllers/safety/sound.py``) reuses them.
 """
 
 from __future__ import annotations

@@ -609,7 +609,7 @@ class PlantDefinition:
 
     def sensitivity_model(self) -> DerivedSensitivityModel:
         """The plant as the robust sound check's model (a ``SensitivityModel`` of
-        :mod:`controllers.robust`): :meth:`enclosure_model` plus point Jacobians, the spread of
+        :mod:`controllers.safety`): :meth:`enclosure_model` plus point Jacobians, the spread of
         ``∂f/∂w`` and second-derivative bounds, all derived from the equations."""
         m = self._cache.get("sensitivity_model")
         if m is None:
@@ -785,7 +785,7 @@ class DerivedEnclosureModel:
 @dataclass(frozen=True, eq=False)
 class DerivedSensitivityModel(DerivedEnclosureModel):
     """A :class:`PlantDefinition` as the ``SensitivityModel`` of the robust sound check
-    (:class:`controllers.robust.SoundCheck`), every bound derived from the equations.
+    (:class:`controllers.safety.SoundCheck`), every bound derived from the equations.
 
     On top of :class:`DerivedEnclosureModel` (``rhs``, interval ``jacobian_bounds``):
 
@@ -798,7 +798,7 @@ class DerivedSensitivityModel(DerivedEnclosureModel):
 
     The intervals are the natural interval extensions of the SX graphs with outward rounding
     (:mod:`plantsim.plants.intervals`: sound, possibly wider than the exact ranges). The paper's
-    CSTR keeps its closed forms and its C code (:class:`controllers.robust.CSTRSensitivityModel`);
+    CSTR keeps its closed forms and its C code (:class:`controllers.safety.CSTRSensitivityModel`);
     tests check these derived bounds contain sampled second derivatives, and the CSTR's closed
     forms.
     """

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from controllers import sound_codegen as sg
-from controllers.robust import CSTRSensitivityModel, SoundCheck, _robust_fast
+from controllers.safety import CSTRSensitivityModel, SoundCheck
+from plantsim import native
 from plantsim.invariance import CISConfig
 from plantsim.plants import Parameter, PlantDefinition, get_plant
 from plantsim.plants.intervals import IntervalError
@@ -230,7 +231,7 @@ def test_backend_choice_and_description() -> None:
     assert sg.generate_source(vdv) == sg.compiled(vdv).source
     # the paper's CSTR model keeps its hand-written C; no generated code for it
     cstr_R = Polytope.from_box(get_plant("cstr").spec.X)
-    if _robust_fast is not None:
+    if native.optional("controllers._robust_fast") is not None:
         assert SoundCheck(cstr_R).backend == "c"
     with pytest.raises(SpecError, match="backend 'generated' needs a plant definition's"):
         SoundCheck(cstr_R, CSTRSensitivityModel(), backend="generated")

@@ -179,7 +179,7 @@ def test_at_the_repro_case_the_plants_worst_w_leaves_the_rcis_the_closed_form_ac
     """Measured with this FMU: the closed form (= the paper's MILP) rates the input safe at
     +9.881e-5; the plant's worst w, the corner [0.1, 2.0] (the linearization's too), puts the
     next state at -6.544e-6, outside R_r; the sound check refuses the input."""
-    from controllers.robust import ClosedFormCheck, FMULinearizer, SoundCheck
+    from controllers.safety import ClosedFormCheck, FMULinearizer, SoundCheck
 
     worst = WorstCaseDisturbance(cstr_batch, CSTR_SPEC.W, partial(scaled_margin, RCIS, CSTR_SPEC))
     r = worst.worst(REPRO_X, REPRO_U)

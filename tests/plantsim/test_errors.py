@@ -181,7 +181,7 @@ def test_every_error_of_the_toolkit_is_defined_in_errors_py_on_plantsim_error() 
     for n in names:
         assert issubclass(getattr(errors, n), errors.PlantsimError), n
     from controllers.mpc import MPCError
-    from controllers.robust import WorstCaseError
+    from controllers.safety import WorstCaseError
     from plantsim.reference import ReferenceSolverError
 
     for cls in (MPCError, WorstCaseError, ReferenceSolverError):  # once plain RuntimeErrors

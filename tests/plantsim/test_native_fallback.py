@@ -31,7 +31,7 @@ SCENARIO = textwrap.dedent(
     import numpy as np
 
     import controllers, plantsim, studies, studies.cli  # (a) the packages import
-    from controllers.robust import (
+    from controllers.safety import (
         AffinePrediction, ClosedFormCheck, FMULinearizer, SoundCheck,
     )
     from plantsim import native

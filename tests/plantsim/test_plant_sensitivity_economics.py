@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controllers.robust import CSTRSensitivityModel, SoundCheck
+from controllers.safety import CSTRSensitivityModel, SoundCheck
 from plantsim.cstr import CSTR_SPEC
 from plantsim.economics import cstr_economic_steady_state, plant_economic_steady_state
 from plantsim.objectives import ObjectiveError, check_objective, make_objective

@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controllers.plant_models import backup_lqr, controller_model
 from controllers.ppo import CISPPO, PPOConfig
+from controllers.safety import make_check, resolve_linearizer
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import CISVecEnv
 from plantsim.invariance import CISConfig, FitConfig
@@ -117,7 +119,7 @@ def test_online_robust_refuses_the_cstrs_set_and_the_cstrs_fast_path(
         online_robust.main(_robust_cfg(vdv, tmp_path, set_file=str(cstr_sets / "rcis.json")))
     assert not (tmp_path / "online-robust").exists()  # nothing ran
     with pytest.raises(ConfigError, match="hybrid linearizer is the paper CSTR's"):
-        online_robust.make_check(
+        make_check(
             "closed-form", vdv["rcis"].polytope, linearizer="hybrid", plant=resolve_plant(VDV)
         )
     # the CSTR's own set is refused for the CSTR with other parameters too (named)
@@ -129,31 +131,31 @@ def test_online_robust_refuses_the_cstrs_set_and_the_cstrs_fast_path(
 
 
 def test_cstr_checks_keep_their_fast_paths_with_the_plants_parameters(cstr_sets: Path) -> None:
-    from controllers.robust import CSTRSensitivityModel, HybridLinearizer, ModelLinearizer
+    from controllers.safety import CSTRSensitivityModel, HybridLinearizer, ModelLinearizer
 
     rp = resolve_plant(PlantConfig(parameters={"UA": 40_000.0}))
     R = resolve_plant().load_set(cstr_sets / "rcis.json", robust=True).polytope
-    sound = online_robust.make_check("sound", R, plant=rp)
+    sound = make_check("sound", R, plant=rp)
     assert sound.backend == "c" and isinstance(sound.model, CSTRSensitivityModel)
     assert sound.model.params.UA == 40_000.0
-    hybrid = online_robust.make_check("closed-form", R, linearizer="hybrid", plant=rp)
+    hybrid = make_check("closed-form", R, linearizer="hybrid", plant=rp)
     assert isinstance(hybrid.linearizer, HybridLinearizer)
     assert hybrid.linearizer.params.UA == 40_000.0
-    own = online_robust.make_check("closed-form", R, plant=rp)  # auto: the C model, the UA
+    own = make_check("closed-form", R, plant=rp)  # auto: the C model, the UA
     assert isinstance(own.linearizer, ModelLinearizer) and own._own
     assert own.linearizer.params.UA == 40_000.0
     # a user's CSTR FMU: auto takes that FMU's step as the nominal prediction
     foreign = resolve_plant(PlantConfig(fmu=str(rp.fmu_path)))
-    assert online_robust.resolve_linearizer("auto", foreign) == "hybrid"
-    assert online_robust.resolve_linearizer("auto", resolve_plant(VDV)) == "fmu"
+    assert resolve_linearizer("auto", foreign) == "hybrid"
+    assert resolve_linearizer("auto", resolve_plant(VDV)) == "fmu"
     with pytest.raises(ConfigError, match="model linearizer is the paper CSTR's"):
-        online_robust.resolve_linearizer("model", resolve_plant(VDV))
+        resolve_linearizer("model", resolve_plant(VDV))
     # the controllers' model is the hand-written CSTR model with the plant's UA
     x, u = np.array([0.5, 350.0]), np.array([300.0])
     np.testing.assert_allclose(
-        online_robust.controller_model(rp).rhs(x, u), rp.definition.numpy_rhs(x, u), rtol=1e-12
+        controller_model(rp).rhs(x, u), rp.definition.numpy_rhs(x, u), rtol=1e-12
     )
-    assert online_robust.backup_lqr(rp).spec.name == "cstr"
+    assert backup_lqr(rp).spec.name == "cstr"
 
 
 def test_timing_runs_on_van_de_vusse(vdv: dict, cstr_sets: Path, tmp_path: Path) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from controllers.ppo import CISPPO, PPOConfig
-from controllers.robust import ModelLinearizer
+from controllers.safety import ModelLinearizer, make_check
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.disturbance import AdversarialDisturbance, WorstCaseDisturbance
@@ -17,9 +17,10 @@ from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch, cstr_plant
 from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, compute_invariant_set
 from plantsim.io import read_json
+from plantsim.plant_config import resolve_plant
 from studies import online_robust
 from studies.common import load_preset
-from studies.online_robust import OnlineRobustConfig, make_check
+from studies.online_robust import OnlineRobustConfig
 from studies.runner import run_closed_loop
 
 
@@ -172,7 +173,7 @@ def test_worst_arms_run_beside_the_arms_already_run(
 
 def test_adversarial_disturbance_uses_the_checks_worst_w(setup: dict) -> None:
     Rr = setup["rcis"].polytope
-    check = make_check("closed-form", Rr)
+    check = make_check("closed-form", Rr, plant=resolve_plant())
     adv = AdversarialDisturbance(check, CSTR_SPEC.W)
     x0 = Rr.sample(np.random.default_rng(0), 1)[0]
     u = np.array([300.0])
@@ -210,7 +211,8 @@ def test_the_linearizer_is_part_of_the_arms_that_use_it(setup: dict, tmp_path: P
     for c, d in (("closed-form", "uniform"), ("milp", "worst"), ("sound", "adversarial")):
         assert _arm_key(cfg, c, d, "model")["linearizer"] == "model"
         assert _arm_key(cfg, c, d, "model") != _arm_key(cfg, c, d, "fmu")
-    assert isinstance(make_check("closed-form", setup["rcis"].polytope).linearizer, ModelLinearizer)
+    check = make_check("closed-form", setup["rcis"].polytope, plant=resolve_plant())
+    assert isinstance(check.linearizer, ModelLinearizer)
 
 
 def test_timing_study_reports_every_check(setup: dict, tmp_path: Path) -> None:
@@ -247,7 +249,7 @@ def test_list_options_are_validated_even_when_empty() -> None:
     parser = argparse.ArgumentParser()
     online_robust.add_cli(parser.add_subparsers())
     cases = (
-        ("--checks", "", r"checks = \[\] is not valid; choose from: sound"),
+        ("--checks", "", r"checks = \[\] is not valid; choose from: nominal, closed-form, milp"),
         ("--checks", "sound,", r"checks = \['sound', ''\] is not valid"),
         ("--disturbances", " ", r"disturbances = \[\] is not valid"),
     )

@@ -15,8 +15,7 @@ import json
 import numpy as np
 import pytest
 
-from controllers import robust
-from controllers.robust import (
+from controllers.safety import (
     AffinePrediction,
     CasadiLinearizer,
     ClosedFormCheck,
@@ -25,10 +24,13 @@ from controllers.robust import (
     HybridLinearizer,
     MILPCheck,
     ModelLinearizer,
+    SafetyCheck,
     SoundCheck,
     affine_worst_case,
+    scaled_margin,
 )
-from controllers.safety import SafetyCheck, _ScaledFacets, scaled_margin
+from controllers.safety.base import _ScaledFacets
+from plantsim import native
 from plantsim.cstr import CSTR_SPEC
 from plantsim.fmu_plant import cstr_batch, cstr_plant
 from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, compute_invariant_set
@@ -37,7 +39,7 @@ from plantsim.sets import Polytope
 from plantsim.spec import Box, SpecError
 
 needs_c = pytest.mark.skipif(
-    robust._robust_fast is None,
+    native.optional("controllers._robust_fast") is None,
     reason="controllers._robust_fast is not built (or hidden by PLANTSIM_NATIVE_DISABLE)",
 )
 

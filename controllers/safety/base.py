@@ -1,10 +1,10 @@
-"""Safety checks: does input ``u`` at state ``x`` keep the next state in the safe set ``R``?
+"""The seam every safety check follows: ``check(x, u) -> Verdict``, and the input checks it shares.
 
-This is the "Model" block of the Safety Supervisor (paper Fig. 1, Sec. 3.2): a *pure*, batch-first
-function of ``(x, u)`` that predicts the next state with a **model** — never with the plant
-instance the loop drives — and tests the prediction against ``R``. Algorithm 2
+A safety check is the "Model" block of the Safety Supervisor (paper Fig. 1, Sec. 3.2): a *pure*,
+batch-first function of ``(x, u)`` that predicts the next state with a **model** — never with the
+plant instance the loop drives — and tests the prediction against ``R``. Algorithm 2
 (:mod:`controllers.supervisor`) only sees the :class:`SafetyCheck` protocol, so the robust checks
-(worst case over a disturbance box, paper Sec. 4.2) slot in beside :class:`NominalCheck`.
+(worst case over a disturbance box, paper Sec. 4.2) slot in beside the nominal one.
 
 Conventions shared by every check:
 
@@ -15,23 +15,8 @@ Conventions shared by every check:
   to the ranges of ``X`` (so mol/L and K compare), positive inside, negative outside.
 * A check says **safe** iff the margin of its prediction (the worst one, for robust checks) is
   at least its ``tolerance``. The tolerance is what makes "``x̂' ∈ R`` ⇒ ``x' ∈ R``" hold on the
-  plant although model and plant are different objects (paper Sec. 3.2 assumes they agree):
-
-  - :class:`FMUModel` (a second instance of the plant's own FMU) reproduces the plant bit for bit
-    for the same ``(x, u, w)`` — the FMU's integrator starts every step the same way whatever the
-    history (tested) — so its tolerance only guards round-off: ``1e-9``;
-  - :class:`CasadiPredictor` (CVODES) agrees with the FMU to about ``1e-6`` of each state's range
-    over ``X × U × W`` (tested against a Radau reference in ``tests/plantsim``), so its tolerance
-    is ten times that: ``1e-5``.
-
-Example:
-    >>> from plantsim.cstr import CSTR_SPEC
-    >>> from plantsim.fmu_plant import cstr_plant
-    >>> from plantsim.sets import Polytope
-    >>> check = NominalCheck(FMUModel(cstr_plant()), Polytope.from_box(CSTR_SPEC.X))
-    >>> v = check.check([0.5, 350.0], [300.0])
-    >>> bool(v.safe[0]), v.x_pred.shape
-    (True, (1, 2))
+  plant although model and plant are different objects (paper Sec. 3.2 assumes they agree);
+  each model states its own (:mod:`controllers.safety.nominal`).
 """
 
 from __future__ import annotations
@@ -43,14 +28,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from plantsim.plant import Plant
 from plantsim.sets import Polytope
-from plantsim.spec import PlantSpec, SpecError
+from plantsim.spec import Box, PlantSpec, SpecError
 
 __all__ = [
-    "CasadiPredictor",
-    "FMUModel",
-    "NominalCheck",
     "OneStepModel",
     "SafetyCheck",
     "Verdict",
@@ -215,106 +196,50 @@ def scaled_margin(region: Polytope, spec: PlantSpec, z: ArrayLike) -> NDArray[np
     return _ScaledFacets(region, spec).margin(np.atleast_2d(np.asarray(z, dtype=np.float64)))
 
 
-class FMUModel:
-    """A second FMU instance used as the model: ``predict`` resets it to each ``x`` and steps it.
+def _check_inputs(spec: PlantSpec, x: ArrayLike, u: ArrayLike) -> tuple[NDArray, NDArray]:
+    xa, ua = as_batch(spec, x, u)
+    lo, hi = spec.U.lo, spec.U.hi
+    if not ((ua >= lo).all() and (ua <= hi).all()):
+        i, j = np.argwhere((ua < lo) | (ua > hi))[0]
+        raise SpecError(
+            f"input {spec.input_names[j]} = {ua[i, j]} in row {i} is outside U [{lo[j]}, {hi[j]}]"
+        )
+    return xa, ua
 
-    Args:
-        model_plant: an FMU plant instance *reserved for prediction* — never the instance the
-            closed loop drives (the supervisor must not move the real plant).
 
-    Same FMU and parameters as the plant ⇒ the same bits for the same ``(x, u, w)``; the cost is
-    one reset and one step per row (a few µs), about 100× cheaper than a CVODES step.
+def _check_tolerance(tolerance: float) -> float:
+    t = float(tolerance)
+    if not (math.isfinite(t) and t >= 0.0):
+        raise SpecError(f"tolerance must be finite and >= 0, got {tolerance!r}")
+    return t
+
+
+def _rows(spec: PlantSpec, x: ArrayLike, u: ArrayLike) -> tuple[NDArray, NDArray]:
+    """:func:`_check_inputs` with a fast path for the supervisor's one float64 row.
+
+    The same checks (finite state, input in ``U``) on Python floats; anything else (batches,
+    lists, a failing check) goes through :func:`_check_inputs`, which validates and reports.
     """
-
-    tolerance = 1e-9
-
-    def __init__(self, model_plant: Plant) -> None:
-        self.plant = model_plant
-        # a prediction from any state asked about (one outside X included) is not a plant run
-        model_plant.allow_outside = True  # type: ignore[attr-defined]
-        self.spec = model_plant.spec
-        self._at: bytes | None = None  # the state the instance is in, if known exactly
-
-    def predict(
-        self, x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64] | None = None
-    ) -> NDArray[np.float64]:
-        out = np.empty_like(x)
-        p = self.plant
-        if len(x) == 1:  # the supervisor's step: the loop below for one row, fewer calls
-            key = x.tobytes()  # C-order bytes: those of the contiguous row below
-            if key != self._at:
-                self._at = None
-                p.reset(np.ascontiguousarray(x[0]))
-            self._at = None
-            out[0] = p.step(u[0], None if w is None else w[0])
-            self._at = out.tobytes()
-            return out
-        for i in range(len(x)):
-            xi = np.ascontiguousarray(x[i])
-            # Online, the next x is usually the bits this instance already holds (the plant
-            # applied the input last predicted): stepping on is then the same computation as a
-            # reset to x (the FMU's steps do not depend on the history; tested) at half the cost.
-            if self._at is None or xi.tobytes() != self._at:
-                self._at = None
-                p.reset(xi)
-            self._at = None
-            out[i] = p.step(u[i], None if w is None else w[i])
-            self._at = out[i].tobytes()
-        return out
-
-    def describe(self) -> dict[str, Any]:
-        path = getattr(self.plant, "path", None)
-        return {"kind": "fmu", "fmu": str(path) if path else None, "tolerance": self.tolerance}
+    if (
+        type(x) is np.ndarray
+        and type(u) is np.ndarray
+        and x.dtype is _F64
+        and u.dtype is _F64
+        and x.shape == (spec.n_x,)
+        and u.shape == (spec.n_u,)
+    ):
+        U = spec.U
+        bounds = _U_LISTS.get(id(U))
+        if bounds is None or bounds[0] is not U:
+            bounds = _U_LISTS[id(U)] = (U, U.lo.tolist(), U.hi.tolist())
+        us = u.tolist()
+        ok = math.isfinite(sum(x.tolist()))  # a sum is finite only if every term is
+        for a, v, b in zip(bounds[1], us, bounds[2], strict=True):
+            ok = ok and a <= v <= b
+        if ok:
+            return x[None], u[None]
+    return _check_inputs(spec, x, u)
 
 
-class CasadiPredictor:
-    """The CasADi model's one-step map (CVODES) as a :class:`OneStepModel`."""
-
-    tolerance = 1e-5
-
-    def __init__(self, model: Any) -> None:
-        self.model = model
-        self.spec = model.spec
-
-    def predict(
-        self, x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64] | None = None
-    ) -> NDArray[np.float64]:
-        return np.asarray(self.model.step_batch(x, u, w), dtype=np.float64)
-
-    def describe(self) -> dict[str, Any]:
-        return {"kind": "casadi", "model": repr(self.model), "tolerance": self.tolerance}
-
-
-class NominalCheck:
-    """The deterministic check of paper Sec. 3.2: ``x̂' = model(x, u, w = 0) ∈ R``.
-
-    Args:
-        model: the one-step model (an :class:`FMUModel` or :class:`CasadiPredictor`).
-        region: the safe set ``R`` (the CIS polytope).
-        tolerance: required scaled margin; the model's own ``tolerance`` if None.
-    """
-
-    def __init__(self, model: OneStepModel, region: Polytope, tolerance: float | None = None):
-        self.model = model
-        self.spec = model.spec
-        self.region = region
-        self.tolerance = float(model.tolerance if tolerance is None else tolerance)
-        if not (np.isfinite(self.tolerance) and self.tolerance >= 0.0):
-            raise SpecError(f"tolerance must be finite and >= 0, got {tolerance!r}")
-        self._facets = _ScaledFacets(region, self.spec)
-        self._zeros_w = np.zeros((1, self.spec.n_w))
-
-    def check(self, x: ArrayLike, u: ArrayLike) -> Verdict:
-        xa, ua = as_batch(self.spec, x, u)
-        x_pred = self.model.predict(xa, ua, None)
-        margin = self._facets.margin(x_pred)
-        w = self._zeros_w if len(xa) == 1 else np.zeros((len(xa), self.spec.n_w))
-        return _verdict(margin >= self.tolerance, x_pred, margin, w)
-
-    def describe(self) -> dict[str, Any]:
-        return {
-            "kind": "nominal",
-            "tolerance": self.tolerance,
-            "model": self.model.describe(),
-            "region": self.region.to_dict(),
-        }
+_U_LISTS: dict[int, tuple[Box, list[float], list[float]]] = {}
+"""``U``'s bounds as Python lists per box (kept alive beside its id), for :func:`_rows`."""
