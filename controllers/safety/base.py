@@ -112,8 +112,8 @@ def _verdict(
     margin: NDArray[np.float64],
     w_worst: NDArray[np.float64],
 ) -> Verdict:
-    """``Verdict(...)`` without the frozen dataclass's per-field ``object.__setattr__`` (a µs of
-    the supervisor's safe step): the same fields, the same immutable object."""
+    """``Verdict(...)`` without the frozen dataclass's per-field ``object.__setattr__`` (on the
+    supervisor's safe step): the same fields, the same immutable object."""
     v = _new_object(Verdict)
     v.__dict__.update(safe=safe, x_pred=x_pred, margin=margin, w_worst=w_worst)
     return v

@@ -66,7 +66,7 @@ class _AffineWorstCase:
         self, pred: AffinePrediction, extra: NDArray[np.float64] | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
         A, w_c, w_r = self.A, self.w_c, self.w_r
-        if len(pred) == 1 and extra is None:  # the supervisor's common case, ~4x fewer µs
+        if len(pred) == 1 and extra is None:  # the supervisor's common case: one row
             G1 = A @ pred.S[0]
             vals1 = A @ pred.x_nom[0] - self.b + G1 @ w_c + np.abs(G1) @ w_r
             k = int(vals1.argmax())

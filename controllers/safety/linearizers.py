@@ -107,7 +107,7 @@ def _predict_anywhere(model_plant: Any) -> None:
 class FMULinearizer:
     """``f(x, u, 0)`` from a second FMU instance and ``S`` by central differences on it.
 
-    Per row (~50 µs): reset to ``x``, snapshot, one step at ``w = 0`` and, per disturbance
+    Per row: reset to ``x``, snapshot, one step at ``w = 0`` and, per disturbance
     ``j``, two steps at ``±h_j e_j`` from the snapshot (``fmi2SetFMUstate``: bit-identical to a
     reset, cheaper); ``S[:, j] = (f(+h_j e_j) - f(-h_j e_j)) / (2 h_j)`` with
     ``h_j = rel_step · max(|W_j|)``.
@@ -184,8 +184,8 @@ class HybridLinearizer:
     bit for bit, as with :class:`FMULinearizer` — and ``S = ∂f/∂w`` from ``Σ' = J_x Σ + J_w``,
     ``Σ(0) = 0``, integrated with the state by ``substeps`` fixed Dormand–Prince 5 steps of the
     paper's CSTR model (:mod:`controllers._robust_fast`, the sound check's centre code): no
-    difference quotients, so none of their step-size noise, at ~1 µs instead of four more FMU
-    steps and snapshots. The FMU and the model are the same ODE (the FMU is tested against a
+    difference quotients, so none of their step-size noise, and no further FMU steps and
+    snapshots. The FMU and the model are the same ODE (the FMU is tested against a
     Radau reference to 1e-6 of each state's range); at the default 10 substeps the scaled error
     of ``S w̄`` against the CasADi variational equation (CVODES at 1e-13) was <= 3e-10 on 1,000
     random ``(x, u)`` in the RCIS, against 5.2e-9 for :class:`FMULinearizer`'s central

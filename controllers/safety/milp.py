@@ -34,12 +34,11 @@ __all__ = ["MILPCheck"]
 
 _HIGHS_OPTIONS: dict[str, Any] = {
     "output_flag": False,
-    # The feasibility-jump primal heuristic (on by default in HiGHS 1.15) took 27% of a solve
-    # loop under perf; off, a repeated solve of this 13-row MIP went from 4.1 to 0.54 ms.
+    # The feasibility-jump primal heuristic (on by default in HiGHS 1.15) dominates the cost of
+    # a repeated solve of this small MIP, which it does not need.
     "mip_heuristic_run_feasibility_jump": False,
     # These MIPs close at the root node: symmetry detection, restarts and the RINS / RENS /
-    # root-reduced-cost heuristics only add fixed cost. Off, 500 interleaved solves took 1.81
-    # instead of 1.91 ms CPU at the median (2.06 instead of 2.44 ms mean; same optima).
+    # root-reduced-cost heuristics only add fixed cost (off: the same optima).
     "mip_detect_symmetry": False,
     "mip_allow_restart": False,
     "mip_heuristic_run_rins": False,
@@ -83,17 +82,16 @@ class MILPCheck:
     ``direct=True`` (default) each check then runs HiGHS itself and reads ``z`` and ``w`` from
     its solution by Pyomo's column map, skipping appsi's ``solve()`` wrapper: that wrapper
     captures the solver output on every call (two tee threads started and joined, file
-    descriptors redirected), sets every option again and builds a results object — 5.1 vs
-    2.2 ms per check at the median on the shared 2-core machine (``bench_robust.py`` prints the
-    split; up to 12 vs 2.4 ms under heavier load). ``direct=False`` keeps the wrapper. With
+    descriptors redirected), sets every option again and builds a results object
+    (``bench_robust.py`` prints the split). ``direct=False`` keeps the wrapper. With
     ``rebuild=True`` every check builds a new model and a new ``SolverFactory("appsi_highs")``
     (the timing baseline of a straightforward script). All use the same HiGHS options.
 
     The persistent model is warm-started by default (``warm_start=None`` means "unless
     rebuilt"): each solve starts from the closed-form optimum as a MIP start (``w``, ``x̂'``,
     ``y``, ``z``); HiGHS then only proves it optimal, which it still does (a wrong start would be
-    improved on, an infeasible one ignored), so the value stays the MILP's own. Measured: 1.03
-    instead of 2.22 ms per solve cold (``warm_start=False``; ``bench_robust.py``).
+    improved on, an infeasible one ignored), so the value stays the MILP's own
+    (``warm_start=False`` starts cold; ``bench_robust.py`` times both).
 
     Args:
         linearizer: source of ``f(x, u, 0)`` and ``S``.

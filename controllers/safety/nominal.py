@@ -50,7 +50,7 @@ class FMUModel:
             closed loop drives (the supervisor must not move the real plant).
 
     Same FMU and parameters as the plant ⇒ the same bits for the same ``(x, u, w)``; the cost is
-    one reset and one step per row (a few µs), about 100× cheaper than a CVODES step.
+    one reset and one step per row, far cheaper than a CVODES step.
     """
 
     tolerance = 1e-9

@@ -266,12 +266,12 @@ class SoundCheck:
     Tightness and cost, measured on random ``(x, u)`` with ``x`` in the RCIS (default settings,
     6 substeps; 3,000 cases): the sound margin lay below the true worst case (FMU on a
     21 x 21 grid over ``W``) by 4.5e-5 to 9.0e-4, median 1.2e-4 (scaled), while the linearized
-    margin erred by up to 6.0e-4 on the optimistic side; ``substeps = 12`` tightens the median
-    by ~15% at twice the cost. For the paper's CSTR (:class:`CSTRSensitivityModel`) the check
-    runs in C (``backend="auto"``/``"c"``: :mod:`controllers._robust_fast`, the same operations
-    in the same order, tested equal row by row): ~9 µs per row one at a time, ~3 µs per row in a
-    batch; the numpy reference (``backend="numpy"``, any :class:`SensitivityModel`) costs ~4.5 ms
-    for one row (overhead on tiny arrays) and ~18 µs per row in a batch of 10,000. The C code
+    margin erred by up to 6.0e-4 on the optimistic side; more substeps tighten the margin at a
+    proportional cost. For the paper's CSTR (:class:`CSTRSensitivityModel`) the check runs in C
+    (``backend="auto"``/``"c"``: :mod:`controllers._robust_fast`, the same operations in the same
+    order, tested equal row by row); the numpy reference (``backend="numpy"``, any
+    :class:`SensitivityModel`) is dominated by numpy's overhead on tiny arrays for one row
+    (``benchmarks/bench_robust.py`` times both). The C code
     takes the Taylor remainder of the growth bound at each row's own norm, the numpy code at the
     batch's largest — for one row the same, otherwise never larger and still a bound, so the
     guarantee above holds for both.
