@@ -118,7 +118,7 @@ class _BatchedRun:
 
 def _safe_set(path: str | None) -> tuple[SafeSet, str]:
     """The CIS from ``path`` (or results/sets/cis.json if it exists), else a stand-in band."""
-    from studies.common import load_safe_set
+    from plantsim.set_files import load_safe_set
 
     if path is None and DEFAULT_SET.exists():
         path = str(DEFAULT_SET)

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.closed_loop import run_closed_loop
 from controllers.mpc import EconomicMPC, MPCConfig
 from plantsim.economics import cstr_economic_steady_state
 from plantsim.fmu_plant import cstr_plant
@@ -50,7 +51,6 @@ from plantsim.invariance import (
     load_invariant_set,
 )
 from plantsim.model import cstr_model
-from studies.runner import run_closed_loop
 
 
 def starts(R: Any, n_random: int, seed: int = 0) -> np.ndarray:

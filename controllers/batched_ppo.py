@@ -1004,7 +1004,7 @@ class BatchedPPO:
 
         The snapshot is a tree of dicts, lists, strings, numbers, booleans, None and numpy arrays
         of numbers or booleans only (torch tensors and random states as arrays), so it can be
-        stored as JSON plus arrays (:func:`studies.sweep.save_task_state`): nothing in it needs
+        stored as JSON plus arrays (:func:`plantsim.sweep.save_task_state`): nothing in it needs
         pickle to be read back.
 
         Raises:

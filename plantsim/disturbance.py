@@ -1,8 +1,8 @@
 """Disturbance sequences ``w_k`` for closed-loop runs: ``disturbance(k, x, rng) -> w``.
 
 A disturbance with ``needs_input = True`` is called ``disturbance(k, x, rng, u)`` with the input
-the loop applies (:func:`studies.runner.run_closed_loop`): the adversaries, which pick ``w`` for
-that input.
+the loop applies (:func:`controllers.closed_loop.run_closed_loop`): the adversaries, which pick
+``w`` for that input.
 """
 
 from __future__ import annotations

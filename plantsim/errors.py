@@ -171,7 +171,7 @@ class IntervalError(PlantsimError, ValueError):
 class TaskStateError(PlantsimError, ValueError):
     """A saved task state is malformed, foreign or not what the task expects (it is ignored).
 
-    Raised by ``studies.sweep``.
+    Raised by ``plantsim.sweep``.
     """
 
 

@@ -12,62 +12,40 @@ onto a foreign FMU (:mod:`plantsim.binding`). Together they make the
 :class:`~plantsim.plant_config.PlantConfig` a command records in its ``config.json``.
 
 The rest is what the studies share beyond the options: the config checks every study makes
-(:func:`check_study_basics`, :func:`check_trainer`, :func:`check_episode_steps`); the offline
-studies' command line (:func:`register_study` with :func:`add_common_arguments`,
-:func:`add_backend_arguments` and :func:`config_from_args`); reading a set file
-(:func:`load_safe_set`: the polytope and the file's digest; :func:`load_certified_set`: the CIS or
-RCIS with its backup table); and the seeded test states (:func:`prepare_test_states`,
-:func:`array_digest`). This module is imported by ``plantsim --help``, so everything heavy
-(the env, the evaluation, the sweep backends, the set files' reader) is imported where it is used.
+(:func:`check_study_basics`, :func:`check_episode_steps`); and the offline studies' command line
+(:func:`register_study` with :func:`add_common_arguments`, :func:`add_backend_arguments` and
+:func:`config_from_args`). This module is imported by ``plantsim --help``, so everything heavy
+(the trainers, the sweep backends) is imported where it is used.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
-import numpy as np
+from typing import Any
 
 from plantsim.config import ConfigError, from_dict, to_dict
-from plantsim.cstr import CSTR_SPEC
-from plantsim.plant_config import PlantConfig, ResolvedPlant, check_set_for, resolve_plant
-from plantsim.spec import PlantSpec
-
-if TYPE_CHECKING:
-    from numpy.typing import NDArray
-
-    from plantsim.envs import SafeSet
-    from plantsim.sets import Polytope
-    from studies.evaluation import EvalConfig
+from plantsim.plant_config import PlantConfig
 
 __all__ = [
     "PRESETS",
-    "TRAINERS",
     "add_backend_arguments",
     "add_common_arguments",
     "add_config_arg",
     "add_plant_args",
-    "array_digest",
     "base_config",
     "check_episode_steps",
     "check_preset",
     "check_study_basics",
-    "check_trainer",
     "config_from_args",
     "config_from_file",
     "sample_std",
-    "file_digest",
-    "load_certified_set",
     "load_preset",
-    "load_safe_set",
     "parse_param",
     "plant_changes",
     "plant_from_args",
-    "prepare_test_states",
     "register_study",
 ]
 
@@ -249,11 +227,6 @@ def plant_changes(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
 
 
 # -- the checks every study config makes ----------------------------------------------------------
-TRAINERS = ("batched", "sb3")
-"""``"batched"``: :class:`~controllers.batched_ppo.BatchedPPO`, seeds trained together;
-``"sb3"``: :class:`~controllers.ppo.CISPPO`, one process per run."""
-
-
 def check_study_basics(preset: str, runs: int, seed: int, workers: int) -> None:
     """The checks every study config shares: a known preset, sensible run counts.
 
@@ -264,20 +237,6 @@ def check_study_basics(preset: str, runs: int, seed: int, workers: int) -> None:
     check_preset(preset, custom=True)
     if runs < 1 or seed < 0 or workers < 0:
         raise ConfigError(f"need runs >= 1, seed >= 0, workers >= 0; got {runs}, {seed}, {workers}")
-
-
-def check_trainer(trainer: str, seeds_per_task: int) -> None:
-    """The trainer settings every training study config shares.
-
-    Raises:
-        ConfigError: ``trainer`` is not one of :data:`TRAINERS`, or ``seeds_per_task < 1``.
-    """
-    if trainer not in TRAINERS:
-        raise ConfigError(f"trainer {trainer!r} is not valid; choose one of: {', '.join(TRAINERS)}")
-    if isinstance(seeds_per_task, bool) or not isinstance(seeds_per_task, int):
-        raise ConfigError(f"seeds_per_task must be an integer, got {seeds_per_task!r}")
-    if seeds_per_task < 1:
-        raise ConfigError(f"seeds_per_task must be >= 1, got {seeds_per_task}")
 
 
 def check_episode_steps(**parts: Any) -> None:
@@ -320,6 +279,8 @@ def config_from_args(cls: type, study_folder: str, args: argparse.Namespace) -> 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """The options every offline (training) study takes."""
+    from controllers.training import TRAINERS
+
     p.add_argument("--preset", choices=PRESETS, default="quick", help="study size (default quick)")
     add_config_arg(p)
     p.add_argument("--set-file", help="CIS set file (default results/sets/cis.json)")
@@ -339,7 +300,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_backend_arguments(p: argparse.ArgumentParser) -> None:
     """``--backend`` and ``--ray-address``: where a study's sweep runs."""
-    from studies.sweep import BACKENDS
+    from plantsim.sweep import BACKENDS
 
     p.add_argument(
         "--backend",
@@ -361,7 +322,7 @@ def register_study(
     add_common_arguments(p)
 
     def handler(args: argparse.Namespace) -> int:
-        from studies.sweep import configure_backend
+        from plantsim.sweep import configure_backend
 
         configure_backend(args.backend, args.ray_address)
         run(config_from_args(cls, preset_folder, args))
@@ -392,108 +353,3 @@ def sample_std(values: Any, axis: int | None = None) -> Any:
     a = np.asarray(values, dtype=np.float64)
     n = a.size if axis is None else a.shape[axis]
     return np.zeros_like(a.mean(axis=axis)) if n < 2 else a.std(axis=axis, ddof=1)
-
-
-# -- set files ------------------------------------------------------------------------------------
-def file_digest(path: str | Path) -> str:
-    """SHA-256 (hex) of a file's bytes, as the studies record their input files."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def load_safe_set(
-    path: str | Path, spec: PlantSpec, plant: ResolvedPlant | None = None
-) -> tuple[Polytope, str]:
-    """The CIS polytope stored in ``path`` and the file's SHA-256; checks it is for ``spec``
-    and, with ``plant``, that it was computed for that plant's parameters (CIS or RCIS).
-
-    Accepts a set file of :mod:`plantsim.invariance` (read and checked by its ``load_set``, which
-    also verifies the file's checksums) or the minimal form
-    ``{"plant": name, "polytope": {"A": ..., "b": ...}, "label": ...}`` (test fixtures).
-
-    Raises:
-        ConfigError: the file is missing, unreadable, or for another plant.
-    """
-    from plantsim.io import CorruptFileError, MissingFileError, read_json, resolve_input
-    from plantsim.sets import Polytope
-
-    try:
-        p = resolve_input(path, what="set file")
-    except MissingFileError as e:
-        raise ConfigError(
-            f"{e}; compute the CIS first (plantsim sets compute) or set set_file"
-        ) from None
-    try:
-        data = read_json(p)
-    except CorruptFileError as e:
-        raise ConfigError(str(e)) from e
-    digest = file_digest(p)
-    if isinstance(data, dict) and "polytope" in data and "plant" in data:
-        name = data["plant"]
-        poly = Polytope.from_dict(data["polytope"])
-    else:
-        from plantsim.invariance import load_set
-
-        try:
-            loaded = load_set(p, expected_spec=spec)
-            if plant is not None:
-                check_set_for(loaded, plant, robust=None, path=str(p))
-        except (CorruptFileError, FileNotFoundError, ValueError) as e:  # incl. SetMismatchError
-            raise ConfigError(f"set file {p} cannot be used for plant {spec.name!r}: {e}") from e
-        name, poly = loaded.spec.name, loaded.polytope
-    if name != spec.name:
-        raise ConfigError(f"set file {p} is for plant {name!r}, not {spec.name!r}")
-    if poly.dim != spec.n_x:
-        raise ConfigError(f"set file {p} has dimension {poly.dim}, plant has {spec.n_x} states")
-    return poly, digest
-
-
-def load_certified_set(path: str, *, robust: bool, plant: ResolvedPlant | None = None) -> Any:
-    """The CIS (``robust=False``) or RCIS set file with its backup table, for ``plant`` (the
-    paper's CSTR by default): computed for its spec and parameters.
-
-    Raises:
-        ConfigError: the file is missing (with the command that makes it), corrupt, for another
-            plant or parameters (the message names the difference), or the wrong kind (an RCIS
-            where the CIS is expected, or the reverse).
-    """
-    from plantsim.invariance import load_invariant_set
-    from plantsim.io import CorruptFileError, MissingFileError, resolve_input
-
-    plant = plant or resolve_plant()
-    kind, cmd = (
-        ("RCIS", "plantsim sets compute --robust") if robust else ("CIS", "plantsim sets compute")
-    )
-    if not plant.config.is_default:
-        cmd += f" --plant {plant.name}"
-    try:
-        p = resolve_input(path, what="set file")
-    except MissingFileError as e:
-        raise ConfigError(f"{e}; compute it with `{cmd}`") from None
-    try:
-        inv = load_invariant_set(p)
-        check_set_for(inv, plant, robust=robust, path=str(p))
-        return inv
-    except (CorruptFileError, ValueError) as e:
-        raise ConfigError(
-            f"set file {p} cannot be used as the {kind} of {plant.name!r}: {e}"
-        ) from e
-
-
-# -- the test states ------------------------------------------------------------------------------
-def array_digest(a: NDArray[np.float64]) -> str:
-    """SHA-256 (hex) of an array's float64 values in C order (what a sweep task checks it read)."""
-    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
-
-
-def prepare_test_states(
-    folder: Path, R: SafeSet, ev: EvalConfig, spec: PlantSpec = CSTR_SPEC
-) -> tuple[Path, str]:
-    """Draw (deterministically) and save the test initial states in ``folder/test_states.csv``;
-    returns the path and the :func:`array_digest` of what a reader gets back from it."""
-    from studies.evaluation import draw_test_states, load_test_states, save_test_states
-
-    x0 = draw_test_states(R, ev.n_states, ev.seed)
-    path = folder / "test_states.csv"
-    save_test_states(path, x0, spec.state_names)
-    # digest of what a worker will read back (CSV round trip is exact: repr of floats)
-    return path, array_digest(load_test_states(path, spec.n_x))

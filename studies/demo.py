@@ -18,18 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.closed_loop import (
+    Trajectory,
+    run_closed_loop,
+    save_trajectories_csv,
+    save_trajectories_npz,
+)
 from controllers.lqr import LQRConfig, LQRController, default_lqr_config
 from plantsim.config import ConfigError, to_dict
 from plantsim.io import seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from plantsim.spec import PlantSpec
 from studies.plots import plot_state_space, plot_time_series
-from studies.runner import (
-    Trajectory,
-    run_closed_loop,
-    save_trajectories_csv,
-    save_trajectories_npz,
-)
 
 __all__ = ["DemoConfig", "main"]
 

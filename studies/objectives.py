@@ -47,8 +47,11 @@ from typing import Any
 
 import numpy as np
 
+from controllers.closed_loop import Trajectory, run_closed_loop
+from controllers.online import episode_row, run_online
 from controllers.ppo import CISPPO, PPOConfig
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
+from controllers.training import TRAINERS, check_trainer, plant_args, task_plant
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.disturbance import UniformDisturbance
@@ -56,21 +59,19 @@ from plantsim.envs import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.objectives import ObjectiveConfig, check_objective, suggest_r2
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
+from plantsim.set_files import file_digest
+from plantsim.sweep import Task, configure_backend, make_backend, run_sweep, sweep_task
 from studies.common import (
     PRESETS,
-    TRAINERS,
     add_backend_arguments,
     add_config_arg,
     add_plant_args,
     base_config,
     check_episode_steps,
     check_study_basics,
-    check_trainer,
-    file_digest,
     plant_changes,
     sample_std,
 )
-from studies.offline_training import plant_args, task_plant
 from studies.online_robust import (
     _load_rcis,
     _model_plant,
@@ -79,9 +80,6 @@ from studies.online_robust import (
     is_cstr,
     make_check,
 )
-from studies.online_stability import run_online
-from studies.runner import Trajectory, run_closed_loop
-from studies.sweep import Task, configure_backend, make_backend, run_sweep, sweep_task
 
 __all__ = [
     "ObjectivesConfig",
@@ -264,7 +262,7 @@ def _load_rcis_checked(args: dict[str, Any]) -> Any:
 
 @sweep_task("studies.objectives:train_objective_agents")
 def train_objective_agents(args: dict[str, Any], progress: Any) -> dict[str, Any]:
-    """All agents of the study trained together by one BatchedPPO (a :mod:`studies.sweep` task).
+    """All agents of the study trained together by one BatchedPPO (a :mod:`plantsim.sweep` task).
 
     ``args``: ``ppo`` (one seed for all: paired), ``agents`` (per agent ``objective``, ``env``,
     ``agent_dir``), ``set_file`` + ``set_digest``. Agent ``j`` trains on its own
@@ -318,7 +316,7 @@ def train_objective_agents(args: dict[str, Any], progress: Any) -> dict[str, Any
 
 @sweep_task("studies.objectives:train_objective_agent")  # the stable name in result files
 def train_objective_agent(args: dict[str, Any], progress: Any) -> dict[str, Any]:
-    """One agent with one objective on R_r (a :mod:`studies.sweep` task)."""
+    """One agent with one objective on R_r (a :mod:`plantsim.sweep` task)."""
     from plantsim.envs import CISVecEnv
 
     ppo = from_dict(PPOConfig, args["ppo"])
@@ -499,7 +497,6 @@ def _run_mpc(
     from controllers.mpc import EconomicMPC, MPCConfig
     from plantsim.objectives import make_objective
     from plantsim.progress import progress
-    from studies.online_stability import _episode_row
 
     rp = rp or resolve_plant()
     # the paper's l_e for the paper's CSTR (as before); any other plant's its own
@@ -524,7 +521,7 @@ def _run_mpc(
             n0 = len(mpc.records)
             traj = run_closed_loop(plant, mpc, x0[e], cfg.episode_steps, supervisor=sup,
                                    disturbance=d, rng=rng)  # fmt: skip
-            row = _episode_row(e, traj, rcis.polytope) if sup else _plain_row(e, traj, rcis)
+            row = episode_row(e, traj, rcis.polytope) if sup else _plain_row(e, traj, rcis)
             row.update(row_extra(traj))
             rows.append(row)
             times.extend(r.act_time for r in mpc.records[n0:])

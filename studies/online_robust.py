@@ -63,6 +63,8 @@ from typing import Any
 
 import numpy as np
 
+from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
+from controllers.online import run_online
 from controllers.ppo import CISPPO
 from controllers.safety import FMUModel, NominalCheck, SafetyCheck, scaled_margin
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
@@ -76,6 +78,7 @@ from plantsim.disturbance import (
 from plantsim.envs import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
+from plantsim.set_files import file_digest, load_certified_set, load_safe_set
 from studies.common import (
     PRESETS,
     add_config_arg,
@@ -83,15 +86,9 @@ from studies.common import (
     base_config,
     check_episode_steps,
     check_study_basics,
-    file_digest,
-    load_certified_set,
     load_preset,
-    load_safe_set,
     plant_changes,
-    prepare_test_states,
 )
-from studies.evaluation import EvalConfig, failure_rate
-from studies.online_stability import run_online
 
 __all__ = [
     "DISTURBANCE_NOTES",
@@ -600,8 +597,8 @@ def _figures(
     disturbance draws, once per check (``max_itr = 0``: the agent itself plus the backup)."""
     from dataclasses import replace
 
+    from controllers.closed_loop import run_closed_loop
     from studies.plots import plot_compared_inputs, plot_compared_states
-    from studies.runner import run_closed_loop
 
     plant, W = _model_plant(rp), rp.spec.W
     runs: dict[str, list[Any]] = {}

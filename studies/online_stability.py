@@ -6,7 +6,7 @@ the :class:`~controllers.supervisor.SafetySupervisor` (Algorithm 2), learning on
 paper. The model inside the supervisor's check is a *second* FMU instance (or the CasADi model,
 ``model = "casadi"``); the backup is the CIS set file's certified table, with the LQR as backup
 controller. Then the offline and the retrained agent are tested **without** supervisor on the
-same seeded test states as the offline study (:mod:`studies.evaluation`).
+same seeded test states as the offline study (:mod:`controllers.evaluation`).
 
 **Hard starts** (``hard_start_share``, the quick preset's 10%): the first episodes start where
 the offline agent alone fails, so a short run shows Algorithm 2's retraining at work (unsafe
@@ -20,20 +20,17 @@ of safe steps and of retraining steps; wall time. Files: ``episodes.csv`` (one r
 episode), ``figure_episodes.csv``, ``state_trajectories.png`` (Fig. 5), ``input_trajectories.png``
 (Fig. 6), ``retrained-agent/``, ``test_states.csv``, ``config.json``.
 
-Resumable: the online run is cut into chunks of ``chunk`` episodes; after each, the agent, the
-supervisor's generator and anchors, and the chunk's episode rows are saved atomically
-(``state/``). A rerun continues after the last complete chunk and gives the same numbers as an
-uninterrupted run (tested).
+Resumable (:func:`controllers.online.run_online`): the online run is cut into chunks of
+``chunk`` episodes; after each, the agent, the supervisor's generator and anchors, and the
+chunk's episode rows are saved atomically (``state/``). A rerun continues after the last complete
+chunk and gives the same numbers as an uninterrupted run (tested).
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
-import shutil
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,39 +38,28 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controllers.lqr import LQRController
+from controllers.closed_loop import Trajectory, run_closed_loop
+from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
+from controllers.online import load_agent, nominal_supervisor, row_keys, run_online
 from controllers.ppo import CISPPO
-from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepModel
-from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
+from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.envs import EnvConfig
-from plantsim.io import (
-    CorruptFileError,
-    check_sealed,
-    read_json,
-    seal,
-    write_csv_atomic,
-    write_json_atomic,
-)
+from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
+from plantsim.set_files import file_digest, load_certified_set
 from plantsim.spec import PlantSpec
 from studies.common import (
     PRESETS,
     add_config_arg,
     add_plant_args,
-    array_digest,
     base_config,
     check_episode_steps,
     check_study_basics,
-    file_digest,
-    load_certified_set,
     plant_changes,
-    prepare_test_states,
 )
-from studies.evaluation import EvalConfig, failure_rate
-from studies.runner import Trajectory, run_closed_loop
 
-__all__ = ["OnlineStabilityConfig", "PAPER", "add_cli", "main", "run_online"]
+__all__ = ["PAPER", "OnlineStabilityConfig", "add_cli", "main"]
 
 STUDY = "online-stability"
 PAPER = {
@@ -170,177 +156,19 @@ def _load_cis(path: str, plant: ResolvedPlant | None = None) -> Any:
 
 
 def _load_agent(cfg: OnlineStabilityConfig, spec: PlantSpec) -> CISPPO:
-    folder = cfg.agent_folder
-    if not (folder / "agent.json").exists():
-        preset = cfg.agent_preset or cfg.preset
-        raise ConfigError(
-            f"no saved agent in {folder.resolve()}; train one with `plantsim study "
-            f"offline-training --preset {preset} --runs 1` or give --agent PATH"
-        )
-    return CISPPO.load(folder, spec)
-
-
-def _model(kind: str, plant: ResolvedPlant) -> OneStepModel:
-    if kind == "fmu":
-        return FMUModel(plant.plant())  # its own instance: never the loop's plant
-    return CasadiPredictor(plant.model())
+    preset = cfg.agent_preset or cfg.preset
+    return load_agent(
+        cfg.agent_folder,
+        spec,
+        f"train one with `plantsim study offline-training --preset {preset} --runs 1` or give "
+        "--agent PATH",
+    )
 
 
 def _supervisor(
-    cfg: OnlineStabilityConfig,
-    cis: Any,
-    agent: Any,
-    sup_cfg: SupervisorConfig,
-    plant: ResolvedPlant | None = None,
-) -> Any:
-    from controllers.lqr import default_lqr_config
-
-    plant = plant or resolve_plant(cfg.plant)
-    check = NominalCheck(_model(cfg.model, plant), cis.polytope)
-    lqr = LQRController(plant.model(), default_lqr_config(plant.spec))
-    return SafetySupervisor(check, agent, cis, sup_cfg, backup_controller=lqr, env_config=cfg.env)
-
-
-def _episode_row(e: int, traj: Trajectory, R: Any) -> dict[str, Any]:
-    # the independent count: the plant's states against the polytope itself
-    outside = ~np.asarray(R.contains(traj.x), dtype=bool)
-    src = [d.source for d in traj.decisions]
-    return {
-        "episode": e,
-        **{f"{n}0": float(v) for n, v in zip(traj.spec.state_names, traj.x[0], strict=True)},
-        "left_R": int(outside.any()),
-        "steps_outside_R": int(outside.sum()),
-        "interventions": int(traj.intervened.sum()),
-        "unsafe_proposals": sum(d.source not in ("agent", "outside") for d in traj.decisions),
-        "updates": int(sum(d.updates for d in traj.decisions)),
-        "retrained": src.count("retrained"),
-        "backup_controller": src.count("backup_controller"),
-        "backup_table": src.count("backup_table"),
-        "outside": src.count("outside"),
-        "seconds": float(sum(d.seconds for d in traj.decisions)),
-    }
-
-
-def _row_keys(spec: PlantSpec) -> list[str]:
-    """The columns of ``episodes.csv`` (CSTR: ``episode cA0 T0 left_R ...``)."""
-    return [
-        "episode",
-        *(f"{n}0" for n in spec.state_names),
-        *"left_R steps_outside_R interventions unsafe_proposals updates retrained "
-        "backup_controller backup_table outside seconds".split(),
-    ]
-
-
-def run_online(
-    state: Path,
-    key: dict[str, Any],
-    agent_folder: Path,
-    make_supervisor: Callable[[CISPPO], SafetySupervisor],
-    x0: NDArray[np.float64],
-    region: Any,
-    *,
-    episode_steps: int,
-    chunk: int,
-    disturbance: Callable[[int], tuple[Any, np.random.Generator | None]] | None = None,
-    desc: str = STUDY,
-    row_extra: Callable[[Trajectory], dict[str, Any]] | None = None,
-    plant: ResolvedPlant | None = None,
-) -> tuple[CISPPO, list[dict[str, Any]], dict[str, Any]]:
-    """Online episodes (one per row of ``x0``) in resumable chunks, one agent learning throughout.
-
-    Args:
-        state: folder of the saved chunks (agent, supervisor generator and anchors, rows).
-        key: JSON-ready identity of the run; saved chunks of another key are not reused.
-        agent_folder: the saved agent to start from.
-        make_supervisor: builds the supervisor around an agent.
-        x0: initial states ``(episodes, n_x)``.
-        region: the set whose exits are counted (independently of the supervisor).
-        episode_steps: steps per episode.
-        chunk: episodes between two saved states.
-        disturbance: ``e -> (disturbance, rng)`` for episode ``e`` (``None``: nominal).
-        desc: progress-bar label.
-        row_extra: more columns of an episode's row, computed from its trajectory.
-        plant: the plant the episodes run on (the paper's CSTR if None).
-
-    Returns:
-        The final agent, one row per episode and the supervisor's counters.
-    """
-    from plantsim.progress import progress
-
-    plant = plant or resolve_plant()
-    spec = plant.spec
-    state.mkdir(parents=True, exist_ok=True)
-    episodes = len(x0)
-    n_chunks = -(-episodes // chunk)
-    key = {**key, "x0": array_digest(x0), "episode_steps": episode_steps, "chunk": chunk}
-    key_hash = hashlib.sha256(repr(sorted(key.items())).encode()).hexdigest()
-    rows: list[dict[str, Any]] = []
-    stats = SupervisorStats()
-    done, sup_state = 0, None
-    docs: list[dict[str, Any]] = []
-    for c in range(n_chunks):  # the complete chunks of this exact run, in order
-        f = state / f"chunk-{c:04d}.json"
-        if not f.exists():
-            break
-        try:
-            doc = check_sealed(f, read_json(f))  # an edited or unsealed chunk is redone
-        except CorruptFileError as e:
-            print(f"{desc}: redoing from chunk {c}: {e}", file=sys.stderr)
-            break
-        if doc.get("key") != key_hash:
-            break
-        docs.append(doc)
-    # resume after the last of them whose agent was kept (only the latest agents are)
-    for c in range(len(docs) - 1, -1, -1):
-        agent_dir = state / f"agent-{c:04d}"
-        if (agent_dir / "agent.json").exists():
-            for doc in docs[: c + 1]:
-                rows.extend(doc["rows"])
-            stats = SupervisorStats(**docs[c]["stats"])
-            sup_state = (agent_dir, docs[c]["supervisor_state"])
-            done = c + 1
-            break
-    if sup_state is not None:
-        agent = CISPPO.load(sup_state[0], spec)
-        print(f"resuming {desc} after {done * chunk} episodes", file=sys.stderr)
-    else:
-        agent = CISPPO.load(agent_folder, spec)
-    sup = make_supervisor(agent)
-    if sup_state is not None:
-        sup.set_rng_state(sup_state[1])
-    sup.stats = stats
-    loop_plant = plant.plant()
-    bar = progress(total=episodes, initial=len(rows), desc=desc, unit="ep", mininterval=1.0)
-    for c in range(done, n_chunks):
-        chunk_rows = []
-        for e in range(c * chunk, min((c + 1) * chunk, episodes)):
-            sup.reset()
-            dist, rng = disturbance(e) if disturbance is not None else (None, None)
-            traj = run_closed_loop(
-                loop_plant, agent, x0[e], episode_steps, supervisor=sup, disturbance=dist, rng=rng
-            )
-            row = _episode_row(e, traj, region)
-            if row_extra is not None:
-                row.update(row_extra(traj))
-            chunk_rows.append(row)
-            bar.update(1)
-        agent.save(state / f"agent-{c:04d}")
-        write_json_atomic(
-            state / f"chunk-{c:04d}.json",
-            seal(
-                {
-                    "key": key_hash,
-                    "rows": chunk_rows,
-                    "stats": dict(sup.stats.__dict__),
-                    "supervisor_state": sup.rng_state(),
-                }
-            ),
-        )
-        if c >= 1:  # keep the two latest agents only
-            shutil.rmtree(state / f"agent-{c - 1:04d}", ignore_errors=True)
-        rows.extend(chunk_rows)
-    bar.close()
-    return agent, rows, sup.stats.to_dict()
+    cfg: OnlineStabilityConfig, cis: Any, agent: Any, sup_cfg: SupervisorConfig, plant: Any
+) -> SafetySupervisor:
+    return nominal_supervisor(cis, agent, sup_cfg, plant, model=cfg.model, env_config=cfg.env)
 
 
 def _figure_runs(
@@ -420,13 +248,14 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
         R,
         episode_steps=cfg.episode_steps,
         chunk=cfg.chunk,
+        desc=STUDY,
         plant=rp,
     )
     t_online = time.perf_counter() - t0
     retrained.save(folder / "retrained-agent")
     f_re = failure_rate(retrained.act_batch, test_plant, R, x_test, cfg.episode_steps)
 
-    keys = _row_keys(rp.spec)
+    keys = row_keys(rp.spec)
     write_csv_atomic(folder / "episodes.csv", keys, [[r[k] for k in keys] for r in rows])
     failing = np.flatnonzero(f_off.failed)
     pick = list(failing[: cfg.figure_episodes])

@@ -32,9 +32,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import ArrayLike  # noqa: E402
 
+from controllers.closed_loop import Trajectory  # noqa: E402
 from plantsim.io import save_figure_atomic  # noqa: E402
 from plantsim.spec import Box  # noqa: E402
-from studies.runner import Trajectory  # noqa: E402
 
 __all__ = [
     "COLORS",

@@ -423,7 +423,7 @@ def _stage_main(argv: Sequence[str]) -> int:
     """A stage process (``python -m studies.run_all ARGV``): ``plantsim ARGV``."""
     parent = os.environ.get(_PARENT_ENV, "")
     if parent.isdigit():
-        from studies.sweep import die_with_parent
+        from plantsim.sweep import die_with_parent
 
         die_with_parent(int(parent))
     from studies import cli

@@ -30,22 +30,15 @@ from typing import Any
 
 import numpy as np
 
+from controllers.evaluation import EvalConfig, prepare_test_states
 from controllers.ppo import PPOConfig
+from controllers.training import check_trainer, plan_run, plant_args, run_trainings
 from plantsim.config import ConfigError, to_dict
 from plantsim.envs import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
-from studies.common import (
-    check_episode_steps,
-    check_study_basics,
-    check_trainer,
-    load_safe_set,
-    prepare_test_states,
-    register_study,
-    sample_std,
-)
-from studies.evaluation import EvalConfig
-from studies.offline_training import plan_run, plant_args, run_trainings
+from plantsim.set_files import load_safe_set
+from studies.common import check_episode_steps, check_study_basics, register_study, sample_std
 
 __all__ = ["PAPER_TABLE_3", "SamplingEfficiencyConfig", "add_cli", "main"]
 

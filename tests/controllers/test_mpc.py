@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from controllers.base import Controller
+from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.lqr import LQRController
 from controllers.mpc import EconomicMPC, MPCConfig, MPCError, disturbance_margin
 from plantsim.config import ConfigError, from_dict
@@ -31,7 +32,6 @@ from plantsim.model import CasadiModel, cstr_model
 from plantsim.objectives import ObjectiveConfig, ObjectiveError, make_objective
 from plantsim.sets import Polytope
 from plantsim.spec import Box
-from studies.runner import Trajectory, run_closed_loop
 
 STEPS = 50
 W = CSTR_SPEC.X.width

@@ -258,15 +258,15 @@ def test_sizes_the_machine_cannot_hold_are_refused_before_any_work(monkeypatch) 
     cfg = PPOConfig()
     assert cfg.memory_estimate(10) == 10 * cfg.memory_estimate() > 10 * cfg.n_envs * 48 * 1024
     # the study's tasks side by side, against what is free now
-    from studies.offline_training import _check_task_memory
-    from studies.sweep import Task
+    from controllers.training import check_task_memory
+    from plantsim.sweep import Task
 
     tasks = [
         Task(f"t{i}", "f", {"ppo": {"seed": 0}, "seeds": list(range(10))}, 1) for i in range(3)
     ]
     monkeypatch.setattr(ppo_mod, "available_memory", lambda: 2.5 * cfg.memory_estimate(10))
-    _check_task_memory(tasks, workers=2)  # 2 tasks of 10 agents fit in 2.5 tasks' worth
+    check_task_memory(tasks, workers=2)  # 2 tasks of 10 agents fit in 2.5 tasks' worth
     with pytest.raises(ConfigError, match=r"3 training task\(s\) side by side, the largest of 10"):
-        _check_task_memory(tasks, workers=3)
+        check_task_memory(tasks, workers=3)
     monkeypatch.setattr(ppo_mod, "available_memory", lambda: None)  # unknown: not refused
-    _check_task_memory(tasks, workers=3)
+    check_task_memory(tasks, workers=3)

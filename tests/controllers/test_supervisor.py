@@ -12,6 +12,7 @@ from dataclasses import FrozenInstanceError
 import numpy as np
 import pytest
 
+from controllers.closed_loop import run_closed_loop
 from controllers.lqr import LQRController
 from controllers.ppo import CISPPO, PPOConfig
 from controllers.safety import (
@@ -35,7 +36,6 @@ from plantsim.invariance import (
 )
 from plantsim.model import cstr_model
 from plantsim.spec import SpecError
-from studies.runner import run_closed_loop
 
 U_LO, U_HI = CSTR_SPEC.U.lo, CSTR_SPEC.U.hi
 

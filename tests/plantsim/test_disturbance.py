@@ -81,7 +81,7 @@ def test_the_worst_w_is_at_least_as_bad_as_every_corner_and_sample_of_W() -> Non
 
 
 def test_the_search_is_deterministic_and_acts_in_a_closed_loop() -> None:
-    from studies.runner import run_closed_loop
+    from controllers.closed_loop import run_closed_loop
 
     a = WorstCaseDisturbance(cstr_batch, CSTR_SPEC.W, _margin)
     b = WorstCaseDisturbance(cstr_batch, CSTR_SPEC.W, _margin)

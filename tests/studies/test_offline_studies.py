@@ -13,23 +13,18 @@ import shutil
 from pathlib import Path
 
 import pytest
-import torch as th
 
-from controllers.ppo import CISPPO, PPOConfig
-from plantsim.config import ConfigError, from_dict, to_dict
+from controllers.ppo import CISPPO
+from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import EnvConfig
 from plantsim.io import read_json, write_json_atomic
 from studies import offline_training, sampling_efficiency
-from studies.common import config_from_args, load_preset, load_safe_set, prepare_test_states
-from studies.evaluation import EvalConfig
+from studies.common import config_from_args, load_preset
 from studies.offline_training import (
     OfflineTrainingConfig,
-    train_and_evaluate,
-    train_and_evaluate_group,
 )
 from studies.sampling_efficiency import SamplingEfficiencyConfig
-from tests.standins import LinearBatch, band_polytope
+from tests.standins import band_polytope
 
 TINY_PPO = {"episodes": 20, "n_envs": 10, "batch_size": 500}
 TINY_EVAL = {"n_states": 200, "batch": 200, "seed": 1}
@@ -252,73 +247,6 @@ def test_batched_and_sb3_studies_on_the_fmu(set_file: Path, tmp_path: Path) -> N
     assert abs(mb - ms) <= 0.02 * ms  # measured: 0.1%
 
 
-def _args(set_file: Path, folder: Path, cis: bool = True) -> dict:
-    ppo = PPOConfig(**{**TINY_PPO, "episodes": 30})
-    ev = from_dict(EvalConfig, TINY_EVAL)
-    R, set_digest = load_safe_set(set_file, CSTR_SPEC)
-    test_path, test_digest = prepare_test_states(folder, R, ev)
-    return {
-        "ppo": to_dict(ppo),
-        "env": to_dict(EnvConfig() if cis else EnvConfig.without_cis()),
-        "evaluation": to_dict(ev),
-        "cis": cis,
-        "set_file": str(set_file),
-        "set_digest": set_digest,
-        "test_states": str(test_path),
-        "test_digest": test_digest,
-        "checkpoints": [10, 30],
-    }
-
-
-@pytest.mark.parametrize("cis", [True, False])
-def test_group_task_equals_single_run_tasks_to_rounding_on_a_linear_plant(
-    set_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cis: bool
-) -> None:
-    # The task functions themselves, in this process, on a plant that does not amplify rounding
-    # (tests.standins.LinearBatch instead of the FMU): a group of seeds trained by BatchedPPO
-    # gives every run's scores and failure rates exactly, and its weights to float32 rounding
-    # (measured: <= 3e-7 after three updates; bound 1e-6), as train_and_evaluate gives them with
-    # CISPPO. (Policy digests differ: not bit for bit.)
-    class LinearPlant:  # what a task asks of its plant (studies.offline_training.task_plant)
-        spec = CSTR_SPEC
-
-        def batch(self, n: int) -> LinearBatch:
-            return LinearBatch(n)
-
-    monkeypatch.setattr(offline_training, "task_plant", lambda args: LinearPlant())
-    args = _args(set_file, tmp_path, cis)
-    seeds = [4, 7]
-    group = train_and_evaluate_group(
-        {**args, "seeds": seeds, "agent_dirs": [str(tmp_path / f"g{s}") for s in seeds]},
-        lambda k: None,
-    )["runs"]
-    rates = set()
-    for s, g in zip(seeds, group, strict=True):
-        ppo = {**args["ppo"], "seed": s}
-        one = train_and_evaluate(
-            {**args, "ppo": ppo, "agent_dir": str(tmp_path / f"a{s}")}, lambda k: None
-        )
-        assert (g["seed"], g["seeds_trained_together"]) == (s, seeds)
-        assert g["scores"] == one["scores"]
-        for cg, co in zip(g["checkpoints"], one["checkpoints"], strict=True):
-            assert (cg["episodes"], cg["failure_rate"], cg["n_failed"]) == (
-                co["episodes"],
-                co["failure_rate"],
-                co["n_failed"],
-            )
-            rates.add(cg["failure_rate"])
-        pa = CISPPO.load(tmp_path / f"a{s}", CSTR_SPEC).model.policy.state_dict()
-        pg = CISPPO.load(tmp_path / f"g{s}", CSTR_SPEC).model.policy.state_dict()
-        assert max(float(th.max(th.abs(pa[k] - pg[k]))) for k in pa) <= 1e-6
-    assert 0 < min(rates) and max(rates) < 1  # informative: measured 1-3% failures
-
-
-def test_group_task_rejects_mismatched_agent_dirs(set_file: Path, tmp_path: Path) -> None:
-    args = {**_args(set_file, tmp_path), "seeds": [0, 1], "agent_dirs": [None]}
-    with pytest.raises(ConfigError, match="2 seeds and 1 agent_dirs"):
-        train_and_evaluate_group(args, lambda k: None)
-
-
 def test_bad_configs_fail_before_training(set_file: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="unknown preset 'huge'"):
         load_preset(OfflineTrainingConfig, "offline_training", "huge")
@@ -381,12 +309,3 @@ def test_add_cli() -> None:
     assert (cfg.runs, cfg.set_file, cfg.out, cfg.preset) == (3, "s.json", "o", "paper")
     with pytest.raises(SystemExit):
         parser.parse_args(["study", "offline-training", "--preset", "huge"])
-
-
-def test_running_mean_of_the_last_100_episodes() -> None:
-    from studies.offline_training import running_mean
-
-    assert running_mean([1.0, 2.0, 3.0], window=2).tolist() == [1.0, 1.5, 2.5]
-    s = [float(i) for i in range(250)]
-    r = running_mean(s)
-    assert r[99] == pytest.approx(49.5) and r[249] == pytest.approx(sum(s[150:]) / 100)

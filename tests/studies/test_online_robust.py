@@ -8,6 +8,7 @@ from unittest.mock import ANY
 import numpy as np
 import pytest
 
+from controllers.closed_loop import run_closed_loop
 from controllers.ppo import CISPPO, PPOConfig
 from controllers.robust import ModelLinearizer
 from plantsim.config import ConfigError, from_dict
@@ -20,7 +21,6 @@ from plantsim.io import read_json
 from studies import online_robust
 from studies.common import load_preset
 from studies.online_robust import OnlineRobustConfig, make_check
-from studies.runner import run_closed_loop
 
 
 @pytest.fixture(scope="module")
@@ -99,11 +99,11 @@ def test_an_interrupted_arm_resumes_where_it_stopped(
 ) -> None:
     """Three chunks per arm; the run dies in the third. Only the latest agent is kept on disk,
     so the resume must start after chunk 2 (not from scratch) and end with the same numbers."""
-    from studies import online_stability
+    from controllers import online
 
     kw = {"episodes": 6, "checks": ["closed-form"], "disturbances": ["uniform"]}
     clean = read_json(online_robust.main(_cfg(setup, tmp_path / "a", **kw)) / "results.json")
-    real = online_stability.run_closed_loop
+    real = online.run_closed_loop
     calls = {"n": 0}
 
     def dying(*args, **kwargs):
@@ -112,11 +112,11 @@ def test_an_interrupted_arm_resumes_where_it_stopped(
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(online_stability, "run_closed_loop", dying)
+    monkeypatch.setattr(online, "run_closed_loop", dying)
     with pytest.raises(KeyboardInterrupt):
         online_robust.main(_cfg(setup, tmp_path / "b", **kw))
     calls["n"] = 0
-    monkeypatch.setattr(online_stability, "run_closed_loop", lambda *a, **k: (
+    monkeypatch.setattr(online, "run_closed_loop", lambda *a, **k: (
         calls.__setitem__("n", calls["n"] + 1), real(*a, **k))[1])  # fmt: skip
     capsys.readouterr()
     folder = online_robust.main(_cfg(setup, tmp_path / "b", **kw))
@@ -136,9 +136,9 @@ def test_worst_arms_run_beside_the_arms_already_run(
     setup: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:
     """Adding the worst-case disturbance (or changing its search) reruns only its arms."""
-    from studies import online_stability
+    from controllers import online
 
-    real = online_stability.run_closed_loop
+    real = online.run_closed_loop
     calls = {"all": 0, "worst": 0}
 
     def counting(*args, **kwargs):
@@ -146,7 +146,7 @@ def test_worst_arms_run_beside_the_arms_already_run(
         calls["worst"] += isinstance(kwargs.get("disturbance"), WorstCaseDisturbance)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(online_stability, "run_closed_loop", counting)
+    monkeypatch.setattr(online, "run_closed_loop", counting)
     kw = {"checks": ["closed-form"], "disturbances": ["uniform"]}
     first = read_json(online_robust.main(_cfg(setup, tmp_path, **kw)) / "results.json")
     assert calls == {"all": 4, "worst": 0} and first["worst_case_search"] is None

@@ -98,8 +98,8 @@ def test_hard_starts_come_first_and_are_where_the_agent_alone_fails(
     rows = np.loadtxt(folder / "episodes.csv", delimiter=",", skiprows=1, ndmin=2)
     x0 = rows[:, 1:3]
     # the independent check: the offline agent alone, unsupervised, leaves R from the first 3
+    from controllers.evaluation import failure_rate
     from plantsim.invariance import load_invariant_set
-    from studies.evaluation import failure_rate
 
     agent = CISPPO.load(setup["agent"], CSTR_SPEC)
     R = load_invariant_set(setup["set_file"]).polytope

@@ -386,7 +386,7 @@ def test_ctrl_c_stops_every_stage_process(tmp_path: Path, ignore_int: bool) -> N
 
 
 def test_a_stage_process_ends_when_run_all_goes_away() -> None:
-    code = "from studies.sweep import die_with_parent; import time\n"
+    code = "from plantsim.sweep import die_with_parent; import time\n"
     code += "die_with_parent(-1)\ntime.sleep(30)"
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", code], timeout=20)

@@ -25,10 +25,7 @@ import torch as th
 
 from plantsim.config import ConfigError, from_dict
 from plantsim.io import read_json, write_json_atomic
-from studies import cli, offline_training
-from studies.lock import FolderLockedError, folder_lock, lock_holder
-from studies.offline_training import OfflineTrainingConfig
-from studies.sweep import (
+from plantsim.sweep import (
     Job,
     SerialBackend,
     Task,
@@ -37,6 +34,9 @@ from studies.sweep import (
     run_sweep,
     save_task_state,
 )
+from studies import cli, offline_training
+from studies.lock import FolderLockedError, folder_lock, lock_holder
+from studies.offline_training import OfflineTrainingConfig
 from tests.standins import band_polytope
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -158,7 +158,7 @@ def test_a_malformed_state_is_refused_and_the_task_starts_over(
 
 
 def test_a_state_holds_only_data(tmp_path: Path) -> None:
-    from studies.sweep import _CURRENT
+    from plantsim.sweep import _CURRENT
 
     task = _stateful(tmp_path)
     job = Job(task, str(tmp_path / "r.json"), task.fn, task.digest, task.args, str(tmp_path / "s"))
@@ -178,7 +178,7 @@ def test_a_state_holds_only_data(tmp_path: Path) -> None:
 # -- the trainer's snapshot, through the file format ---------------------------------------------
 def _round_trip(tmp_path: Path, state: object) -> object:
     """``state`` written by save_task_state and read back by load_task_state."""
-    from studies.sweep import _CURRENT, load_task_state
+    from plantsim.sweep import _CURRENT, load_task_state
 
     task = _stateful(tmp_path)
     job = Job(task, str(tmp_path / "r.json"), task.fn, task.digest, task.args, str(tmp_path / "s"))

@@ -5,11 +5,13 @@ with the results, so every agent is judged on the same states. Each test episode
 ``episode_steps`` (200) steps with the policy's deterministic actions applied directly (no
 supervisor, no state reset); it *fails* if the state ever leaves ``R``. All episodes run side by
 side on a :class:`~plantsim.plant.BatchPlant` (in chunks of its ``n`` instances) with one batched
-policy call per step.
+policy call per step. :func:`prepare_test_states` draws, saves and digests a study's test
+states (:func:`array_digest`: what a sweep task checks it read back).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,16 +21,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plantsim.config import ConfigError
+from plantsim.cstr import CSTR_SPEC
 from plantsim.envs import SafeSet
 from plantsim.io import CorruptFileError, write_csv_atomic
 from plantsim.plant import BatchPlant
+from plantsim.spec import PlantSpec
 
 __all__ = [
     "EvalConfig",
     "FailureResult",
+    "array_digest",
     "draw_test_states",
     "failure_rate",
     "load_test_states",
+    "prepare_test_states",
     "save_test_states",
 ]
 
@@ -102,6 +108,23 @@ def load_test_states(path: str | os.PathLike[str], n_x: int) -> NDArray[np.float
     if data.shape[1] != n_x or not np.all(np.isfinite(data)):
         raise CorruptFileError(f"{p} does not hold finite states with {n_x} columns")
     return data
+
+
+def array_digest(a: NDArray[np.float64]) -> str:
+    """SHA-256 (hex) of an array's float64 values in C order (what a sweep task checks it read)."""
+    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
+
+
+def prepare_test_states(
+    folder: Path, R: SafeSet, ev: EvalConfig, spec: PlantSpec = CSTR_SPEC
+) -> tuple[Path, str]:
+    """Draw (deterministically) and save the test initial states in ``folder/test_states.csv``;
+    returns the path and the :func:`array_digest` of what a reader gets back from it."""
+    x0 = draw_test_states(R, ev.n_states, ev.seed)
+    path = folder / "test_states.csv"
+    save_test_states(path, x0, spec.state_names)
+    # digest of what a worker will read back (CSV round trip is exact: repr of floats)
+    return path, array_digest(load_test_states(path, spec.n_x))
 
 
 def failure_rate(

@@ -251,7 +251,7 @@ def _target(fn: str) -> str:
         return _where(registered)
     if ":" not in fn:
         raise ConfigError(
-            f"task fn {fn!r} is not registered with studies.sweep.sweep_task (import the module "
+            f"task fn {fn!r} is not registered with plantsim.sweep.sweep_task (import the module "
             "that defines it first) and is not 'module:function'"
         )
     return fn

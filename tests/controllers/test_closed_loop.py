@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from controllers.base import Certified
+from controllers.closed_loop import run_closed_loop, save_trajectories_csv, save_trajectories_npz
 from plantsim.cstr import CSTR_SPEC
 from plantsim.disturbance import UniformDisturbance
 from plantsim.fmu_plant import cstr_plant
-from studies.runner import run_closed_loop, save_trajectories_csv, save_trajectories_npz
 
 
 class ConstantController:

@@ -1,4 +1,4 @@
-"""Tests of studies.sweep: resume after a kill, corrupt files redone, parallel == serial."""
+"""Tests of plantsim.sweep: resume after a kill, corrupt files redone, parallel == serial."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from plantsim.config import ConfigError
-from studies.sweep import LocalBackend, SerialBackend, Task, run_sweep
+from plantsim.sweep import LocalBackend, SerialBackend, Task, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -28,7 +28,7 @@ def slow_task(args: dict, progress) -> dict:
 
 
 def _tasks(n: int = 6, sleep: float = 0.05) -> list[Task]:
-    fn = "tests.studies.test_sweep:slow_task"
+    fn = "tests.plantsim.test_sweep:slow_task"
     return [Task(f"run-{i:02d}", fn, {"seed": i, "units": 4, "sleep": sleep}, 4) for i in range(n)]
 
 
@@ -88,8 +88,8 @@ def test_duplicate_or_bad_keys() -> None:
 
 _DRIVER = """
 import sys
-from studies.sweep import LocalBackend, run_sweep
-from tests.studies.test_sweep import _tasks
+from plantsim.sweep import LocalBackend, run_sweep
+from tests.plantsim.test_sweep import _tasks
 run_sweep(_tasks(6, sleep=0.15), sys.argv[1], LocalBackend(2), show_progress=False)
 """
 
@@ -131,7 +131,7 @@ def failing_task(args: dict, progress) -> dict:
 
 def test_a_failing_run_raises_and_the_others_keep_their_results(tmp_path: Path) -> None:
     tasks = [
-        Task(t.key, "tests.studies.test_sweep:failing_task", t.args, t.units) for t in _tasks(3)
+        Task(t.key, "tests.plantsim.test_sweep:failing_task", t.args, t.units) for t in _tasks(3)
     ]
     with pytest.raises(RuntimeError, match="run 1 crashed"):
         run_sweep(tasks, tmp_path, SerialBackend(), show_progress=False)
@@ -168,9 +168,9 @@ def _wait_for(cond, timeout: float) -> bool:
 
 _PID_DRIVER = """
 import sys
-from studies.sweep import LocalBackend, Task, run_sweep
+from plantsim.sweep import LocalBackend, Task, run_sweep
 units = [int(u) for u in sys.argv[2].split(",")]
-tasks = [Task(f"run-{i}", "tests.studies.test_sweep:pid_task",
+tasks = [Task(f"run-{i}", "tests.plantsim.test_sweep:pid_task",
               {"seed": i, "units": u, "dir": sys.argv[1]}, u) for i, u in enumerate(units)]
 run_sweep(tasks, sys.argv[1], LocalBackend(2), show_progress=False, desc="demo")
 """
@@ -243,7 +243,7 @@ def test_progress_is_one_line_per_task_when_stderr_is_not_a_terminal(
 
 
 _MOVABLE = """
-from studies.sweep import sweep_task
+from plantsim.sweep import sweep_task
 
 @sweep_task("tests/stable-name-task")
 def stable(args, progress):
@@ -254,7 +254,7 @@ def stable(args, progress):
 _MOVE_DRIVER = """
 import importlib, json, sys
 importlib.import_module(sys.argv[2])
-from studies.sweep import SerialBackend, Task, run_sweep
+from plantsim.sweep import SerialBackend, Task, run_sweep
 tasks = [Task(f"run-{i}", "tests/stable-name-task", {"seed": i}) for i in range(3)]
 s = run_sweep(tasks, sys.argv[1], SerialBackend(), show_progress=False)
 print(json.dumps({"ran": s.ran, "skipped": s.skipped, "results": s.results}))
@@ -290,7 +290,7 @@ def test_a_registered_task_function_can_move_without_invalidating_runs(tmp_path:
 
 
 def test_sweep_task_names_are_checked() -> None:
-    from studies.sweep import sweep_task
+    from plantsim.sweep import sweep_task
 
     with pytest.raises(ConfigError, match="taken by"):
         sweep_task("tests/stable-name-task-2")(slow_task)
@@ -308,7 +308,7 @@ def path_task(args: dict, progress) -> dict:
 
 
 def _path_tasks(folder: Path) -> list[Task]:
-    fn = "tests.studies.test_sweep:path_task"
+    fn = "tests.plantsim.test_sweep:path_task"
     return [Task(f"run-{i}", fn, {"seed": i, "data": str(folder / "data.txt")}) for i in range(3)]
 
 
@@ -368,7 +368,7 @@ def test_concurrent_saves_into_one_agent_folder_all_succeed(tmp_path: Path) -> N
 def ray_2cpus():
     """A local Ray instance on 2 CPUs; skips, with the reason, without Ray or if it cannot start."""
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'plantsim[ray]')")
-    from studies.sweep import RayBackend
+    from plantsim.sweep import RayBackend
 
     backend = RayBackend(2, runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
     try:
@@ -381,7 +381,7 @@ def ray_2cpus():
 
 @pytest.mark.slow
 def test_ray_backend_equals_serial_and_resumes(tmp_path: Path, ray_2cpus) -> None:
-    from studies.sweep import Job
+    from plantsim.sweep import Job
 
     par = run_sweep(_tasks(4), tmp_path / "r", ray_2cpus, show_progress=False)
     ser = run_sweep(_tasks(4), tmp_path / "s", SerialBackend(), show_progress=False)
@@ -402,14 +402,14 @@ def test_ray_backend_equals_serial_and_resumes(tmp_path: Path, ray_2cpus) -> Non
 @pytest.mark.slow
 def test_ray_backend_reports_a_failed_run(tmp_path: Path, ray_2cpus) -> None:
     tasks = [
-        Task(t.key, "tests.studies.test_sweep:failing_task", t.args, t.units) for t in _tasks(3)
+        Task(t.key, "tests.plantsim.test_sweep:failing_task", t.args, t.units) for t in _tasks(3)
     ]
     with pytest.raises(RuntimeError, match="run 1 crashed"):
         run_sweep(tasks, tmp_path, ray_2cpus, show_progress=False)
 
 
 def test_backend_choice_is_checked() -> None:
-    from studies.sweep import RayBackend, configure_backend, make_backend
+    from plantsim.sweep import RayBackend, configure_backend, make_backend
 
     with pytest.raises(ConfigError, match="choose one of: local, ray"):
         configure_backend("dask")
@@ -426,7 +426,7 @@ def test_backend_choice_is_checked() -> None:
 
 def stateful_task(args: dict, progress) -> dict:
     """Counts to ``units``, saving its count at every step; crashes at 3 while ``crash`` exists."""
-    from studies.sweep import load_task_state, save_task_state
+    from plantsim.sweep import load_task_state, save_task_state
 
     start = load_task_state() or 0
     for i in range(start, args["units"]):
@@ -438,12 +438,12 @@ def stateful_task(args: dict, progress) -> dict:
 
 
 def test_a_task_continues_from_the_state_it_saved_before_a_crash(tmp_path: Path) -> None:
-    from studies.sweep import load_task_state, save_task_state
+    from plantsim.sweep import load_task_state, save_task_state
 
     crash = tmp_path / "crash"
     crash.touch()
     tasks = [
-        Task(f"g/run-{i}", "tests.studies.test_sweep:stateful_task",
+        Task(f"g/run-{i}", "tests.plantsim.test_sweep:stateful_task",
              {"seed": i, "units": 6, "crash": str(crash)}, 6)
         for i in range(2)
     ]  # fmt: skip
@@ -461,7 +461,7 @@ def test_a_task_continues_from_the_state_it_saved_before_a_crash(tmp_path: Path)
 
 def test_a_failing_run_in_a_worker_raises_after_the_runs_in_flight(tmp_path: Path) -> None:
     tasks = [
-        Task(t.key, "tests.studies.test_sweep:failing_task", t.args, t.units) for t in _tasks(2)
+        Task(t.key, "tests.plantsim.test_sweep:failing_task", t.args, t.units) for t in _tasks(2)
     ]
     with pytest.raises(RuntimeError, match="run 1 crashed"):
         run_sweep(tasks, tmp_path, LocalBackend(2), show_progress=False)

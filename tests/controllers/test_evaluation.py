@@ -1,23 +1,27 @@
-"""Tests of studies.evaluation: failure semantics, chunking, seeded test states, FMU speed."""
+"""Tests of controllers.evaluation: failure semantics, chunking, seeded test states, FMU speed."""
 
 from __future__ import annotations
 
+import hashlib
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from plantsim.config import ConfigError
-from plantsim.cstr import CSTR_SPEC
-from plantsim.io import CorruptFileError
-from studies.evaluation import (
+from controllers.evaluation import (
     EvalConfig,
+    array_digest,
     draw_test_states,
     failure_rate,
     load_test_states,
+    prepare_test_states,
     save_test_states,
 )
+from plantsim.config import ConfigError
+from plantsim.cstr import CSTR_SPEC
+from plantsim.io import CorruptFileError
 from tests.standins import LinearBatch, band_polytope, linear_step
 
 
@@ -96,3 +100,28 @@ def test_ten_thousand_episodes_on_the_fmu_take_seconds() -> None:
     took = time.perf_counter() - t0
     assert res.n_episodes == 10_000
     assert took < 120, took  # generous on a shared 2-core machine; ~10 s when idle
+
+
+def test_prepare_test_states_saves_seeded_states_in_R_with_the_digest_read_back(
+    tmp_path: Path,
+) -> None:
+    R = band_polytope()
+    ev = EvalConfig(n_states=40, seed=3)
+    path, digest = prepare_test_states(tmp_path, R, ev)
+    assert path == tmp_path / "test_states.csv"
+    x0 = load_test_states(path, CSTR_SPEC.n_x)
+    assert x0.shape == (40, 2) and bool(np.all(R.contains(x0)))
+    assert digest == array_digest(x0)
+    (tmp_path / "again").mkdir()
+    again, digest2 = prepare_test_states(tmp_path / "again", R, ev)
+    assert digest2 == digest and again.read_text() == path.read_text()  # deterministic
+    _, other = prepare_test_states(tmp_path, R, replace(ev, seed=4))
+    assert other != digest
+
+
+def test_array_digest_is_of_the_float64_values_in_c_order() -> None:
+    a = np.arange(6, dtype=np.float64).reshape(2, 3)
+    assert array_digest(a) == hashlib.sha256(a.tobytes()).hexdigest()
+    assert array_digest(a.astype(np.float32)) == array_digest(a)  # the values, as float64
+    assert array_digest(np.asfortranarray(a)) == array_digest(a)  # not the memory layout
+    assert array_digest(a.T) != array_digest(a)
