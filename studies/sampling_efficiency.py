@@ -10,7 +10,7 @@ mode instead of one per size. The runs train with ``trainer`` (``"batched"``: ``
 seeds of one mode together per process; ``"sb3"``: one process per run), as in
 :mod:`studies.offline_training`. A batched task keeps its whole training state at every checkpoint
 (``runs/.partial/``), so a killed run resumes from its last checkpoint and ends as if never
-stopped (``tests/studies/test_resume_group.py``); where the preset's time goes is in
+stopped (``tests/controllers/test_training.py``); where the preset's time goes is in
 ``docs/results.md``.
 
 Outputs in ``<out>/sampling-efficiency/<preset>/``: ``results.json`` (config, seeds, every

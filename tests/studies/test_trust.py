@@ -40,7 +40,7 @@ from studies.offline_training import OfflineTrainingConfig
 from tests.standins import band_polytope
 
 ROOT = Path(__file__).resolve().parents[2]
-STATEFUL = "tests.studies.test_sweep:stateful_task"
+STATEFUL = "tests.plantsim.test_sweep:stateful_task"
 
 
 class _Payload:
