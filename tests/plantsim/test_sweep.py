@@ -467,3 +467,13 @@ def test_a_failing_run_in_a_worker_raises_after_the_runs_in_flight(tmp_path: Pat
         run_sweep(tasks, tmp_path, LocalBackend(2), show_progress=False)
     assert (tmp_path / "runs" / "run-00.json").exists()  # was in flight: finished and kept
     assert not (tmp_path / "runs" / "run-01.json").exists()
+
+
+def test_importing_the_sweep_imports_no_backend_or_trainer() -> None:
+    """Ray is imported only when the ray backend runs; torch only in a worker."""
+    code = "import sys, plantsim.sweep; print(sorted({m.split('.')[0] for m in sys.modules}))"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    loaded = set(eval(out.stdout.strip().splitlines()[-1]))
+    assert not loaded & {"ray", "torch", "stable_baselines3", "casadi", "controllers", "studies"}
