@@ -26,8 +26,8 @@ from plantsim.io import seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 
 if TYPE_CHECKING:
+    from controllers.closed_loop import Trajectory
     from plantsim.spec import PlantSpec
-    from studies.runner import Trajectory
 
 __all__ = ["DemoConfig", "main"]
 
@@ -91,9 +91,13 @@ def main(config: DemoConfig | None = None) -> Path:
     rp = resolve_plant(cfg.plant)
     spec = rp.spec
     model = rp.model()
+    from controllers.closed_loop import (
+        run_closed_loop,
+        save_trajectories_csv,
+        save_trajectories_npz,
+    )
     from controllers.lqr import LQRController, default_lqr_config
     from studies.plots import plot_state_space, plot_time_series
-    from studies.runner import run_closed_loop, save_trajectories_csv, save_trajectories_npz
 
     lqr = LQRController(model, cfg.lqr or default_lqr_config(spec))
     if not spec.X.contains(lqr.x_s):

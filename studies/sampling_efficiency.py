@@ -10,7 +10,7 @@ mode instead of one per size. The runs train with ``trainer`` (``"batched"``: ``
 seeds of one mode together per process; ``"sb3"``: one process per run), as in
 :mod:`studies.offline_training`. A batched task keeps its whole training state at every checkpoint
 (``runs/.partial/``), so a killed run resumes from its last checkpoint and ends as if never
-stopped (``tests/studies/test_resume_group.py``); where the preset's time goes is in
+stopped (``tests/controllers/test_training.py``); where the preset's time goes is in
 ``docs/results.md``.
 
 Outputs in ``<out>/sampling-efficiency/<preset>/``: ``results.json`` (config, seeds, every
@@ -29,22 +29,15 @@ from typing import Any
 
 import numpy as np
 
+from controllers.evaluation import EvalConfig, prepare_test_states
 from controllers.ppo_config import PPOConfig
+from controllers.training import TRAINERS, check_trainer, plan_run, plant_args, run_trainings
 from plantsim.config import ConfigError, to_dict
 from plantsim.envs import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
-from studies.common import (
-    TRAINERS,
-    check_episode_steps,
-    check_study_basics,
-    check_trainer,
-    load_safe_set,
-    prepare_test_states,
-    sample_std,
-)
-from studies.evaluation import EvalConfig
-from studies.offline_training import plan_run, plant_args, run_trainings
+from plantsim.set_files import load_safe_set
+from studies.common import check_episode_steps, check_study_basics, sample_std
 from studies.study import Study
 
 __all__ = ["SamplingEfficiency", "PAPER_TABLE_3", "SamplingEfficiencyConfig", "main"]
@@ -303,7 +296,7 @@ def _print_table(results: dict[str, Any], cfg: SamplingEfficiencyConfig) -> None
 
 
 class SamplingEfficiency(Study):
-    """The sampling-efficiency study on the command line: plantsim study sampling-efficiency."""
+    """The sampling-efficiency study: ``plantsim study sampling-efficiency``."""
 
     name = STUDY
     help = "failure rate with vs without the CIS at growing dataset sizes (Table 3)"

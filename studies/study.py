@@ -171,7 +171,7 @@ class _Handler:
     def __call__(self, args: argparse.Namespace) -> int:
         cfg = self.study.config_from_args(args)
         if self.study.sweep:
-            from studies.sweep import configure_backend
+            from plantsim.sweep import configure_backend
 
             configure_backend(args.backend, args.ray_address)
         self.study().run(cfg)

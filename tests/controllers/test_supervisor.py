@@ -12,6 +12,7 @@ from dataclasses import FrozenInstanceError
 import numpy as np
 import pytest
 
+from controllers.closed_loop import run_closed_loop
 from controllers.lqr import LQRController
 from controllers.ppo import CISPPO
 from controllers.ppo_config import PPOConfig
@@ -36,7 +37,6 @@ from plantsim.invariance import (
 )
 from plantsim.model import cstr_model
 from plantsim.spec import SpecError
-from studies.runner import run_closed_loop
 
 U_LO, U_HI = CSTR_SPEC.U.lo, CSTR_SPEC.U.hi
 
