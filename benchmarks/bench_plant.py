@@ -39,7 +39,8 @@ from fmpy import simulate_fmu
 from fmpy.fmi2 import fmi2True
 
 from plantsim.cstr import CSTR_SPEC
-from plantsim.fmu_plant import FMUPlant, FMUPlantBatch, cstr_batch, cstr_fmu_path, cstr_plant
+from plantsim.fmu_batch import FMUPlantBatch
+from plantsim.fmu_plant import FMUPlant, cstr_batch, cstr_fmu_path, cstr_plant
 from plantsim.model import cstr_model
 
 EPISODE = 200  # steps per episode (paper Sec. 5.2)

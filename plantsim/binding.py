@@ -43,7 +43,7 @@ Fields (all optional; a name left out maps to the FMU variable of the same name)
 
 Every unknown key, unknown spec name or malformed value is a :class:`BindingError` naming it and
 what is allowed. Binding an FMU (:func:`bind_fmu`, called by :class:`~plantsim.fmu_plant.FMUPlant`
-and :class:`~plantsim.fmu_plant.FMUPlantBatch` given ``binding=``) checks it against the FMU:
+and :class:`~plantsim.fmu_batch.FMUPlantBatch` given ``binding=``) checks it against the FMU:
 
 * **errors** (it cannot work): a named variable is missing (the message lists the FMU's
   variables) or has the wrong causality; a state cannot be set before initialization and no
@@ -67,10 +67,13 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from plantsim.errors import BindingError
+from plantsim.errors import BindingError, FMUError
 from plantsim.spec import PlantSpec
+
+if TYPE_CHECKING:
+    from plantsim.fmi import FMULibrary, FMUVariable
 
 __all__ = [
     "BindingError",
@@ -410,8 +413,8 @@ class BoundFMU:
     """A binding applied to one FMU (what :class:`~plantsim.fmu_plant.FMUPlant` needs).
 
     Attributes:
-        states, inputs, disturbances: the FMU variables (``_Variable`` of
-            :mod:`plantsim.fmu_plant`), in spec order.
+        states, inputs, disturbances: the FMU variables (:class:`~plantsim.fmi.FMUVariable`),
+            in spec order.
         initial_parameters: the FMU parameters that take ``x0`` (spec state order), or None
             (the states themselves are written).
         parameters: FMU parameter name -> value written at every reset (the binding's, then the
@@ -420,22 +423,22 @@ class BoundFMU:
         applied: JSON-ready record of all of the above and of the warnings raised.
     """
 
-    states: list[Any]
-    inputs: list[Any]
-    disturbances: list[Any]
-    initial_parameters: list[Any] | None
+    states: list[FMUVariable]
+    inputs: list[FMUVariable]
+    disturbances: list[FMUVariable]
+    initial_parameters: list[FMUVariable] | None
     parameters: dict[str, float]
     nominal: list[float]
     applied: dict[str, Any]
 
 
 def bind_fmu(
-    lib: Any,
+    lib: FMULibrary,
     spec: PlantSpec,
     binding: FMUBinding,
     parameters: Mapping[str, float] | None = None,
 ) -> BoundFMU:
-    """Check ``binding`` against the FMU ``lib`` (a ``plantsim.fmu_plant._FMULibrary``) and
+    """Check ``binding`` against the FMU ``lib`` (a :class:`plantsim.fmi.FMULibrary`) and
     resolve every name; warn about quirks, raise on what cannot work (module docstring).
 
     ``parameters`` (FMU name -> value, e.g. the user's overrides) are applied after the
@@ -445,8 +448,6 @@ def bind_fmu(
         BindingError: the binding does not fit ``spec``.
         FMUError: a variable is missing or has the wrong causality, or a state cannot be set.
     """
-    from plantsim.fmu_plant import FMUError
-
     binding.check_spec(spec)
     fmu = lib.path.name
     warned: list[str] = []

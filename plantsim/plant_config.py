@@ -329,8 +329,8 @@ class ResolvedPlant:
         )  # fmt: skip
 
     def batch(self, n: int) -> Any:
-        """``n`` FMU instances (an :class:`~plantsim.fmu_plant.FMUPlantBatch`)."""
-        from plantsim.fmu_plant import FMUPlantBatch
+        """``n`` FMU instances (an :class:`~plantsim.fmu_batch.FMUPlantBatch`)."""
+        from plantsim.fmu_batch import FMUPlantBatch
 
         return FMUPlantBatch(
             self.fmu_path, n, spec=self.spec, parameters=self.fmu_overrides or None,

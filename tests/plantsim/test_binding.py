@@ -31,7 +31,8 @@ from plantsim.binding import (
     validation_problems,
 )
 from plantsim.config import ConfigError
-from plantsim.fmu_plant import FMUError, FMUPlant, FMUPlantBatch
+from plantsim.fmu_batch import FMUPlantBatch
+from plantsim.fmu_plant import FMUError, FMUPlant
 from plantsim.plant_config import PlantConfig, resolve_plant
 from plantsim.plants import VAN_DE_VUSSE, get_plant
 

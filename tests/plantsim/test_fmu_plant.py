@@ -12,10 +12,10 @@ from fmpy import simulate_fmu
 
 from plantsim import native
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
+from plantsim.fmu_batch import FMUPlantBatch
 from plantsim.fmu_plant import (
     FMUError,
     FMUPlant,
-    FMUPlantBatch,
     cstr_batch,
     cstr_fmu_path,
     cstr_parameters,

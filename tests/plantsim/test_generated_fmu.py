@@ -21,7 +21,8 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
-from plantsim.fmu_plant import FMUError, FMUPlant, FMUPlantBatch, cstr_batch, cstr_plant
+from plantsim.fmu_batch import FMUPlantBatch
+from plantsim.fmu_plant import FMUError, FMUPlant, cstr_batch, cstr_plant
 from plantsim.plants import get_plant
 from plantsim.spec import Box, PlantSpec, SpecError
 

@@ -36,7 +36,8 @@ SCENARIO = textwrap.dedent(
     )
     from plantsim import native
     from plantsim.cstr import CSTR_SPEC
-    from plantsim.fmu_plant import _FMI, FMUError, cstr_batch, cstr_plant
+    from plantsim.fmi import STEPPER
+    from plantsim.fmu_plant import FMUError, cstr_batch, cstr_plant
     from plantsim.sets import Polytope
     from plantsim.spec import Box
     from fmpy.fmi2 import fmi2Integer, fmi2Real, fmi2ValueReference
@@ -127,7 +128,7 @@ SCENARIO = textwrap.dedent(
                  (plant._make_stepper([plant._inst], plant._in_buf, plant._x_buf, plant._clock),
                   far.ctypes.data, 1, x.ctypes.data)):
         try:
-            _FMI.reset_some(*args)
+            STEPPER.reset_some(*args)
         except (IndexError, ValueError, RuntimeError) as e:
             guards.append(f"{type(e).__name__}: {e}")
     strings["guards"] = guards
