@@ -4,7 +4,7 @@
 (:mod:`controllers._robust_fast`) and the numpy reference
 :func:`~controllers.robust.affine_enclosure` for everything else, whose cost is numpy's overhead on
 tiny arrays. This module turns a plant definition's
-:class:`~plantsim.plants.base.DerivedSensitivityModel` into one C translation unit, compiles it
+:class:`~plantsim.plants.derived.DerivedSensitivityModel` into one C translation unit, compiles it
 with the system C compiler and runs the check from it, one row at a time:
 
 * **point functions** — ``F(x, u, w)`` (the definition's right-hand side traced to SX) and the
@@ -73,7 +73,7 @@ from plantsim.errors import GeneratedCodeError
 from plantsim.invariance import DP_A, DP_B, DP_E, CISConfig
 from plantsim.invariance.settings import enclosure_constants
 from plantsim.plants import intervals as iv
-from plantsim.plants.base import DerivedSensitivityModel
+from plantsim.plants.derived import DerivedSensitivityModel
 from plantsim.plants.intervals import IntervalError
 from plantsim.spec import PlantSpec, SpecError
 
@@ -104,7 +104,7 @@ _TEMPLATES = ("_sound_intervals.h", "_sound_generic.h")
 
 def applies(model: Any) -> bool:
     """Whether the generated code is this model's: a plant definition's
-    :class:`~plantsim.plants.base.DerivedSensitivityModel` (exactly that class, so a subclass
+    :class:`~plantsim.plants.derived.DerivedSensitivityModel` (exactly that class, so a subclass
     with bounds of its own never runs another model's code)."""
     return type(model) is DerivedSensitivityModel
 

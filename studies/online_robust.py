@@ -44,7 +44,7 @@ check then runs on that plant (:func:`make_check`):
   :class:`~controllers.robust.FMULinearizer` (central differences of a second FMU instance) or
   :class:`~controllers.robust.CasadiLinearizer`, the nominal check on a second FMU instance, the
   sound check's numpy backend on the definition's
-  :class:`~plantsim.plants.base.DerivedSensitivityModel` (interval bounds of the first and
+  :class:`~plantsim.plants.derived.DerivedSensitivityModel` (interval bounds of the first and
   second derivatives from its CasADi expression graph; boxes widened per failing dimension,
   ``widen="failed"``), and the LQR backup of
   :func:`controllers.lqr.default_lqr_config` on the definition's CasADi model. The numpy sound
@@ -296,7 +296,7 @@ def backup_lqr(plant: ResolvedPlant | None = None) -> Any:
 def sensitivity_model(plant: ResolvedPlant | None = None) -> Any:
     """The sound check's model: for the CSTR its closed forms with the plant's parameters
     (:class:`~controllers.robust.CSTRSensitivityModel`, which the C backend runs), for any other
-    plant its :class:`~plantsim.plants.base.DerivedSensitivityModel` (numpy backend)."""
+    plant its :class:`~plantsim.plants.derived.DerivedSensitivityModel` (numpy backend)."""
     from controllers import robust
 
     if is_cstr(plant):

@@ -1,11 +1,12 @@
 """Plants written once: a :class:`PlantDefinition` per plant, and a registry of them.
 
 A plant is its spec, its named parameters and one right-hand side
-``rhs(x, u, w, p, m) -> n_x expressions``; numpy and CasADi forms, Jacobians, a
+``rhs(x, u, w, p, m) -> n_x expressions`` (:mod:`plantsim.plants.base`,
+:mod:`plantsim.plants.equations`); numpy and CasADi forms, Jacobians, a
 :class:`plantsim.model.CasadiModel` and an enclosure model with automatically derived interval
-Jacobian bounds (for invariant sets) all come from that one function (:mod:`plantsim.plants.base`,
-:mod:`plantsim.plants.intervals`). Built in: ``"cstr"`` (the paper's CSTR) and
-``"van_de_vusse"`` (the isothermal Van de Vusse reactor).
+Jacobian bounds (for invariant sets) all come from that one function
+(:mod:`plantsim.plants.derived`, :mod:`plantsim.plants.intervals`). Built in: ``"cstr"`` (the
+paper's CSTR) and ``"van_de_vusse"`` (the isothermal Van de Vusse reactor).
 
 Define your own plant — here a tank draining through an orifice,
 ``dh/dt = (q + w - k sqrt(h)) / A``:
@@ -42,16 +43,10 @@ Registry: :func:`get_plant`, :func:`register_plant`, :func:`available_plants`,
 
 from __future__ import annotations
 
-from plantsim.plants.base import (
-    CASADI_MATH,
-    NUMPY_MATH,
-    DerivedEnclosureModel,
-    Parameter,
-    ParameterValues,
-    PlantDefinition,
-    PlantError,
-)
+from plantsim.plants.base import Parameter, PlantDefinition, PlantError
 from plantsim.plants.cstr import CSTR
+from plantsim.plants.derived import DerivedEnclosureModel
+from plantsim.plants.equations import CASADI_MATH, NUMPY_MATH, ParameterValues
 from plantsim.plants.intervals import IntervalError, IntervalFunction
 from plantsim.plants.van_de_vusse import VAN_DE_VUSSE
 

@@ -1,4 +1,4 @@
-"""A plant written once: :class:`PlantDefinition` and everything derived from its equations.
+"""A plant written once: :class:`PlantDefinition` (spec, parameters, equations, defaults).
 
 A plant is its :class:`~plantsim.spec.PlantSpec` (names, units, boxes, ``dt``), its named
 physical constants (:class:`Parameter`) and one right-hand side function
@@ -8,13 +8,14 @@ physical constants (:class:`Parameter`) and one right-hand side function
 where ``x``, ``u``, ``w`` are indexable sequences of scalars (``x[0]`` is the first state: a
 numpy array of shape ``(n,)`` for a batch, or a CasADi SX scalar), ``p`` gives the parameter
 values by attribute (``p.UA``: floats, or SX symbols for :meth:`PlantDefinition.casadi_function`)
-and ``m`` is a math namespace (:data:`NUMPY_MATH` or :data:`CASADI_MATH`: ``m.exp``, ``m.log``,
-``m.sqrt``, ``m.sin``, ``m.cos``, ``m.tan``, ``m.tanh``, ``m.sinh``, ``m.cosh``, ``m.atan``,
-``m.power``, ``m.fabs``, ``m.fmin``, ``m.fmax``, ``m.expm1``, ``m.log1p``, ``m.pi``). ``w`` is the
-additive disturbance as a deviation (zero = nominal). The function must be traceable by CasADi:
-no Python branching on state, input, disturbance *or parameter* values.
+and ``m`` is a math namespace (:data:`~plantsim.plants.equations.NUMPY_MATH` or
+:data:`~plantsim.plants.equations.CASADI_MATH`: ``m.exp``, ``m.log``, ``m.sqrt``, ``m.sin``,
+``m.cos``, ``m.tan``, ``m.tanh``, ``m.sinh``, ``m.cosh``, ``m.atan``, ``m.power``, ``m.fabs``,
+``m.fmin``, ``m.fmax``, ``m.expm1``, ``m.log1p``, ``m.pi``). ``w`` is the additive disturbance as a
+deviation (zero = nominal). The function must be traceable by CasADi: no Python branching on
+state, input, disturbance *or parameter* values.
 
-Derived from it, built on first use and cached:
+Derived from it, built on first use and cached (:mod:`plantsim.plants.derived`):
 
 * :meth:`~PlantDefinition.numpy_rhs` — batched numpy ``(n, n_x)``;
 * :meth:`~PlantDefinition.casadi_rhs` — symbolic, for :class:`plantsim.model.CasadiModel`;
@@ -26,9 +27,10 @@ Derived from it, built on first use and cached:
   whose Jacobian bounds are computed automatically by interval evaluation of the Jacobian's SX
   expression graph (:mod:`plantsim.plants.intervals`; guarantees stated there);
 * :meth:`~PlantDefinition.sensitivity_model` — the enclosure model plus what the robust sound
-  check needs (:class:`DerivedSensitivityModel`): point Jacobians, the spread of ``∂f/∂w`` and
-  bounds of the second derivatives ``∂²f/∂x∂x`` and ``∂²f/∂x∂w`` over boxes, all by interval
-  evaluation of SX expression graphs (:meth:`~PlantDefinition.interval_second_derivatives`);
+  check needs (:class:`~plantsim.plants.derived.DerivedSensitivityModel`): point Jacobians, the
+  spread of ``∂f/∂w`` and bounds of the second derivatives ``∂²f/∂x∂x`` and ``∂²f/∂x∂w`` over
+  boxes, all by interval evaluation of SX expression graphs
+  (:meth:`~PlantDefinition.interval_second_derivatives`);
 * :meth:`~PlantDefinition.model_hash` — SHA-256 of name, spec, parameters and the equations.
 
 Optional, for the economic studies: an :class:`EconomicCost` ``l_e(x, u, p, m)`` (the stage
@@ -44,9 +46,8 @@ import hashlib
 import json
 import keyword
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
@@ -54,54 +55,23 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plantsim.errors import PlantError
+from plantsim.plants import derived
+from plantsim.plants.derived import (
+    DefinitionEconomic,
+    DerivedEnclosureModel,
+    DerivedSensitivityModel,
+)
+from plantsim.plants.equations import RHS, ParameterValues
 from plantsim.plants.intervals import IntervalFunction
-from plantsim.spec import PlantSpec, SpecError
+from plantsim.spec import PlantSpec
 
 __all__ = [
-    "CASADI_MATH",
-    "NUMPY_MATH",
-    "DefinitionEconomic",
-    "DerivedEnclosureModel",
-    "DerivedSensitivityModel",
     "EconomicCost",
     "Parameter",
-    "ParameterValues",
     "PlantDefinition",
     "PlantError",
-    "RHS",
     "ZoneSpec",
 ]
-
-RHS = Callable[[Any, Any, Any, Any, Any], Sequence[Any]]
-"""``rhs(x, u, w, p, m) -> sequence of n_x expressions`` (see the module docstring)."""
-
-
-_MATH_NAMES = (
-    "exp",
-    "log",
-    "sqrt",
-    "sin",
-    "cos",
-    "tan",
-    "tanh",
-    "sinh",
-    "cosh",
-    "atan",
-    "power",
-    "fabs",
-    "fmin",
-    "fmax",
-    "expm1",
-    "log1p",
-)
-
-NUMPY_MATH = SimpleNamespace(
-    **{n: getattr(np, "arctan" if n == "atan" else n) for n in _MATH_NAMES}, pi=math.pi
-)
-"""The math namespace ``m`` for numpy evaluation."""
-
-CASADI_MATH = SimpleNamespace(**{n: getattr(ca, n) for n in _MATH_NAMES}, pi=math.pi)
-"""The math namespace ``m`` for CasADi (SX) evaluation; same names as :data:`NUMPY_MATH`."""
 
 
 @dataclass(frozen=True)
@@ -140,29 +110,6 @@ class Parameter:
         return {"name": self.name, "value": self.value, "unit": self.unit, "doc": self.doc}
 
 
-class ParameterValues:
-    """Parameter values by attribute (``p.UA``); an unknown name raises ``AttributeError``
-    listing the valid ones."""
-
-    def __init__(self, values: Mapping[str, Any]) -> None:
-        self.__dict__.update(values)
-        object.__setattr__(self, "_names", tuple(values))
-
-    def __getattr__(self, name: str) -> Any:
-        if name.startswith("__"):
-            raise AttributeError(name)
-        raise AttributeError(
-            f"unknown parameter {name!r}; this plant has: {', '.join(self.__dict__['_names'])}"
-        )
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        raise AttributeError("parameter values are read-only")
-
-    def __repr__(self) -> str:
-        inner = ", ".join(f"{k}={self.__dict__[k]!r}" for k in self.__dict__["_names"])
-        return f"ParameterValues({inner})"
-
-
 @dataclass(frozen=True)
 class EconomicCost:
     """A plant's economic stage cost ``l_e(x, u)``: higher is better, score units per step.
@@ -170,7 +117,7 @@ class EconomicCost:
     Written once like the right-hand side, ``fn(x, u, p, m) -> one scalar expression`` (``x[0]``
     the first state, ``p.V`` a parameter, ``m`` the math namespace); the numpy and CasADi forms
     come from it (:meth:`PlantDefinition.economic_function`). It scores the state a step
-    *produces* with the input that produced it (see :mod:`plantsim.objectives`). Define ``fn``
+    *produces* with the input that produced it (see :mod:`plantsim.rewards`). Define ``fn``
     at module level: the definition is pickled into worker processes.
 
     Attributes:
@@ -181,7 +128,7 @@ class EconomicCost:
         vertex_minimum: True only if ``l_e`` is concave in ``x`` for every ``u`` and concave in
             ``u`` for every ``x`` (e.g. linear, or bilinear such as ``D c_B``): then its minimum
             over a polytope times ``U`` is at a pair of vertices and
-            :func:`plantsim.objectives.check_objective` is exact.
+            :func:`plantsim.rewards.check_objective` is exact.
     """
 
     fn: Callable[[Any, Any, Any, Any], Any] = field(repr=False)
@@ -314,9 +261,9 @@ class PlantDefinition:
                     f"plant {self.name!r}: the zone has {len(self.zone.low)} bounds, the plant "
                     f"{self.spec.n_x} states {self.spec.state_names}"
                 )
-        self._symbolic()  # trace once now: a broken rhs fails at definition, not at first use
+        derived.symbolic(self)  # trace once now: a broken rhs fails at definition, not at first use
         if self.economic is not None:
-            self._economic_symbolic()  # likewise a broken economic cost
+            derived.economic_symbolic(self)  # likewise a broken economic cost
 
     def __getstate__(self) -> dict[str, Any]:
         # the cache holds compiled CasADi/interval functions: rebuilt on demand, never pickled
@@ -363,93 +310,22 @@ class PlantDefinition:
         )
         return replace(self, parameters=params)
 
-    # ---- symbolic forms
-    def _symbolic(self) -> dict[str, Any]:
-        """SX symbols and expressions: ``xdot_p`` with symbolic parameters, ``xdot`` with the
-        parameter values substituted as constants (smaller graphs for evaluation)."""
-        hit = self._cache.get("symbolic")
-        if hit is not None:
-            return hit
-        spec = self.spec
-        x = ca.SX.sym("x", spec.n_x)
-        u = ca.SX.sym("u", spec.n_u)
-        w = ca.SX.sym("w", spec.n_w)
-        psyms = [ca.SX.sym(prm.name) for prm in self.parameters]
-        pvec = ca.vertcat(*psyms) if psyms else ca.SX(0, 1)
-        xdot_p = self._trace(
-            x, u, w, ParameterValues(dict(zip(self.parameter_names, psyms, strict=True)))
-        )
-        xdot = self._trace(x, u, w, self.p)
-        out = {"x": x, "u": u, "w": w, "p": pvec, "xdot_p": xdot_p, "xdot": xdot}
-        self._cache["symbolic"] = out
-        return out
-
-    def _trace(self, x: Any, u: Any, w: Any, p: ParameterValues) -> Any:
-        n_x = self.spec.n_x
-        try:
-            res = self.rhs(x, u, w, p, CASADI_MATH)
-            items = list(res) if not isinstance(res, (ca.SX, ca.MX, ca.DM)) else None
-            if items is None:  # a column returned as one SX
-                items = [res[i] for i in range(res.numel())]
-            exprs = [ca.SX(e) for e in items]
-        except (AttributeError, TypeError, RuntimeError, NotImplementedError) as e:
-            raise PlantError(
-                f"plant {self.name!r}: rhs(x, u, w, p, m) failed on CasADi symbols (it must not "
-                f"branch on values and may only use m.{', m.'.join(_MATH_NAMES)}): {e}"
-            ) from e
-        if len(exprs) != n_x or any(e.shape != (1, 1) for e in exprs):
-            shapes = [e.shape for e in exprs]
-            raise PlantError(
-                f"plant {self.name!r}: rhs must return {n_x} scalar expressions (one per state "
-                f"{self.spec.state_names}), got {len(exprs)} of shapes {shapes}"
-            )
-        return ca.vertcat(*exprs)
-
+    # ---- derived forms (plantsim.plants.derived): CasADi
     def casadi_rhs(self, x: Any, u: Any, w: Any) -> Any:
         """``dx/dt`` on CasADi symbols (SX or MX) of shapes ``(n_x,1), (n_u,1), (n_w,1)``, with the
         parameter values as constants; shape ``(n_x, 1)``. Plugs into
         ``CasadiModel(spec, defn.casadi_rhs)``."""
-        f = self._cache.get("casadi_rhs_fn")
-        if f is None:
-            s = self._symbolic()
-            f = ca.Function("rhs", [s["x"], s["u"], s["w"]], [s["xdot"]])
-            self._cache["casadi_rhs_fn"] = f
-        if isinstance(x, ca.SX) and isinstance(u, ca.SX) and isinstance(w, ca.SX):
-            return self._trace(x, u, w, self.p)
-        return f(x, u, w)
+        return derived.casadi_rhs(self, x, u, w)
 
     def casadi_function(self) -> ca.Function:
         """``ca.Function("rhs", [x, u, w, p], [xdot])`` (SX) with ``p`` the parameter vector in
         definition order (:attr:`parameter_names`); input names ``x, u, w, p``, output ``xdot``."""
-        f = self._cache.get("casadi_function")
-        if f is None:
-            s = self._symbolic()
-            f = ca.Function(
-                "rhs",
-                [s["x"], s["u"], s["w"], s["p"]],
-                [s["xdot_p"]],
-                ["x", "u", "w", "p"],
-                ["xdot"],
-            )
-            self._cache["casadi_function"] = f
-        return f
+        return derived.casadi_function(self)
 
     def jacobian_function(self) -> ca.Function:
         """``ca.Function("rhs_jacobian", [x, u, w], [A, B, E])`` (SX, parameter values as
         constants, dense outputs): ``A = ∂f/∂x``, ``B = ∂f/∂u``, ``E = ∂f/∂w``."""
-        f = self._cache.get("jacobian_function")
-        if f is None:
-            s = self._symbolic()
-            x, u, w, xdot = s["x"], s["u"], s["w"], s["xdot"]
-            f = ca.Function(
-                "rhs_jacobian",
-                [x, u, w],
-                [ca.densify(ca.jacobian(xdot, v)) for v in (x, u, w)],
-                ["x", "u", "w"],
-                ["A", "B", "E"],
-            )
-            self._cache["jacobian_function"] = f
-        return f
+        return derived.jacobian_function(self)
 
     def casadi_model(self, **tolerances: Any) -> Any:
         """The plant as a :class:`plantsim.model.CasadiModel` on :attr:`spec` (cached per
@@ -459,200 +335,57 @@ class PlantDefinition:
             **tolerances: fields of :class:`plantsim.model.IntegratorSettings` (``reltol``,
                 ``abstol``, ``max_num_steps``); an unknown name raises ``ConfigError``.
         """
-        from plantsim.config import from_dict
-        from plantsim.model import CasadiModel, IntegratorSettings
-
-        key = ("casadi_model", tuple(sorted(tolerances.items())))
-        m = self._cache.get(key)
-        if m is None:
-            settings = from_dict(IntegratorSettings, dict(tolerances))
-            m = CasadiModel(self.spec, self.casadi_rhs, settings=settings)
-            self._cache[key] = m
-        return m
+        return derived.casadi_model(self, **tolerances)
 
     # ---- numpy forms
-    def _batch(
-        self, x: ArrayLike, u: ArrayLike, w: ArrayLike | None
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], bool]:
-        spec = self.spec
-        xa = np.asarray(x, dtype=np.float64)
-        single = xa.ndim == 1
-        xa = np.atleast_2d(xa)
-        if xa.ndim != 2 or xa.shape[1] != spec.n_x:
-            raise SpecError(
-                f"{self.name}: x must have shape (n, {spec.n_x}) or ({spec.n_x},) for "
-                f"{spec.state_names}, got {np.shape(x)}"
-            )
-        n = xa.shape[0]
-
-        def other(v: ArrayLike | None, k: int, names: tuple[str, ...], what: str) -> Any:
-            if v is None:
-                return np.zeros((n, k))
-            a = np.asarray(v, dtype=np.float64)
-            if a.shape not in ((k,), (n, k)) or (single and a.ndim == 2 and n != 1):
-                raise SpecError(
-                    f"{self.name}: {what} must have shape ({n}, {k}) or ({k},) for {names}, "
-                    f"got {a.shape}"
-                )
-            return np.broadcast_to(a, (n, k))
-
-        ua = other(u, spec.n_u, spec.input_names, "u")
-        wa = other(w, spec.n_w, spec.disturbance_names, "w")
-        return xa, ua, wa, single
-
     def numpy_rhs(
         self, x: ArrayLike, u: ArrayLike, w: ArrayLike | None = None
     ) -> NDArray[np.float64]:
         """``dx/dt`` for a batch: ``x`` ``(n, n_x)``, ``u`` ``(n, n_u)`` or ``(n_u,)``, ``w``
         ``(n, n_w)``, ``(n_w,)`` or None (zeros); returns ``(n, n_x)`` (``(n_x,)`` for one
         ``x`` of shape ``(n_x,)``)."""
-        xa, ua, wa, single = self._batch(x, u, w)
-        cols = self.rhs(xa.T, ua.T, wa.T, self._cached_p(), NUMPY_MATH)
-        out = np.empty(xa.shape)
-        if len(cols) != xa.shape[1]:
-            raise PlantError(
-                f"plant {self.name!r}: numpy rhs returned {len(cols)} expressions, "
-                f"expected {xa.shape[1]}"
-            )
-        for i, c in enumerate(cols):
-            out[:, i] = c
-        return out[0] if single else out
-
-    def _cached_p(self) -> ParameterValues:
-        p = self._cache.get("p")
-        if p is None:
-            p = self.p
-            self._cache["p"] = p
-        return p
+        return derived.numpy_rhs(self, x, u, w)
 
     def jacobians(
         self, x: ArrayLike, u: ArrayLike, w: ArrayLike | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(∂f/∂x, ∂f/∂u, ∂f/∂w)`` at a batch of points: shapes ``(n, n_x, n_x)``,
         ``(n, n_x, n_u)``, ``(n, n_x, n_w)`` (without the leading ``n`` for one point)."""
-        xa, ua, wa, single = self._batch(x, u, w)
-        n = xa.shape[0]
-        res = self.jacobian_function()(xa.T, np.ascontiguousarray(ua.T), np.ascontiguousarray(wa.T))
-        out = []
-        for r in res:
-            a = r.full()  # (n_x, n * k): the blocks of the points side by side
-            k = a.shape[1] // n
-            out.append(a.reshape(a.shape[0], n, k).transpose(1, 0, 2).copy())
-        if single:
-            return out[0][0], out[1][0], out[2][0]
-        return out[0], out[1], out[2]
+        return derived.jacobians(self, x, u, w)
 
-    # ---- invariant sets
+    # ---- invariant sets and the sound check
     def interval_jacobian(self) -> IntervalFunction:
         """The Jacobian function (:meth:`jacobian_function`) compiled for interval evaluation."""
-        f = self._cache.get("interval_jacobian")
-        if f is None:
-            f = IntervalFunction(self.jacobian_function())
-            self._cache["interval_jacobian"] = f
-        return f
+        return derived.interval_jacobian(self)
 
     def enclosure_model(self) -> DerivedEnclosureModel:
         """The plant as an :class:`plantsim.invariance.EnclosureModel` with automatically derived
         (interval) Jacobian bounds, for :func:`plantsim.invariance.compute_invariant_set`."""
-        m = self._cache.get("enclosure_model")
-        if m is None:
-            m = DerivedEnclosureModel(self)
-            self._cache["enclosure_model"] = m
-        return m
+        return derived.enclosure_model(self)
 
     def disturbance_jacobian_function(self) -> ca.Function:
         """``ca.Function("rhs_dw", [x, u, w], [E])`` (SX, dense): ``E = ∂f/∂w``."""
-        f = self._cache.get("disturbance_jacobian_function")
-        if f is None:
-            s = self._symbolic()
-            f = ca.Function(
-                "rhs_dw", [s["x"], s["u"], s["w"]], [ca.densify(ca.jacobian(s["xdot"], s["w"]))],
-                ["x", "u", "w"], ["E"],
-            )  # fmt: skip
-            self._cache["disturbance_jacobian_function"] = f
-        return f
+        return derived.disturbance_jacobian_function(self)
 
     def second_derivative_function(self) -> ca.Function:
         """``ca.Function("rhs_second", [x, u, w], [Hx, Hw])`` (SX, dense): the derivatives of
         ``A = ∂f/∂x`` — ``Hx[i * n_x + j, k] = ∂A_ij/∂x_k`` (shape ``(n_x², n_x)``) and
         ``Hw[i * n_x + j, l] = ∂A_ij/∂w_l`` (``(n_x², n_w)``)."""
-        f = self._cache.get("second_derivative_function")
-        if f is None:
-            s = self._symbolic()
-            x, u, w, xdot = s["x"], s["u"], s["w"], s["xdot"]
-            A = ca.jacobian(xdot, x)
-            n_x = self.spec.n_x
-            entries = ca.vertcat(*[A[i, j] for i in range(n_x) for j in range(n_x)])
-            f = ca.Function(
-                "rhs_second", [x, u, w],
-                [ca.densify(ca.jacobian(entries, x)), ca.densify(ca.jacobian(entries, w))],
-                ["x", "u", "w"], ["Hx", "Hw"],
-            )  # fmt: skip
-            self._cache["second_derivative_function"] = f
-        return f
+        return derived.second_derivative_function(self)
 
     def interval_second_derivatives(self) -> IntervalFunction:
         """``∂f/∂w`` and the second derivatives (:meth:`disturbance_jacobian_function`,
         :meth:`second_derivative_function`) as one function ``(x, u, w) -> (E, Hx, Hw)``
         compiled for interval evaluation (:mod:`plantsim.plants.intervals`)."""
-        f = self._cache.get("interval_second_derivatives")
-        if f is None:
-            s = self._symbolic()
-            x, u, w = s["x"], s["u"], s["w"]
-            E = self.disturbance_jacobian_function()(x, u, w)
-            Hx, Hw = self.second_derivative_function()(x, u, w)
-            g = ca.Function("rhs_dw_second", [x, u, w], [E, Hx, Hw], ["x", "u", "w"],
-                            ["E", "Hx", "Hw"])  # fmt: skip
-            f = IntervalFunction(g)
-            self._cache["interval_second_derivatives"] = f
-        return f
+        return derived.interval_second_derivatives(self)
 
     def sensitivity_model(self) -> DerivedSensitivityModel:
         """The plant as the robust sound check's model (a ``SensitivityModel`` of
         :mod:`controllers.robust`): :meth:`enclosure_model` plus point Jacobians, the spread of
         ``∂f/∂w`` and second-derivative bounds, all derived from the equations."""
-        m = self._cache.get("sensitivity_model")
-        if m is None:
-            m = DerivedSensitivityModel(self)
-            self._cache["sensitivity_model"] = m
-        return m
+        return derived.sensitivity_model(self)
 
     # ---- economics
-    def _economic_symbolic(self) -> Any:
-        hit = self._cache.get("economic_symbolic")
-        if hit is not None:
-            return hit
-        s = self._symbolic()
-        expr = self._trace_economic(s["x"], s["u"])
-        fun = ca.Function("economic", [s["x"], s["u"]], [expr], ["x", "u"], ["l_e"])
-        self._cache["economic_symbolic"] = fun
-        return fun
-
-    def _trace_economic(self, x: Any, u: Any) -> Any:
-        if self.economic is None:
-            raise PlantError(f"plant {self.name!r} has no economic stage cost")
-        try:
-            e = self.economic.fn(x, u, self.p, CASADI_MATH)
-            if isinstance(e, (list, tuple)):
-                raise PlantError(
-                    f"plant {self.name!r}: the economic cost must return one scalar expression, "
-                    f"got a sequence of {len(e)}"
-                )
-            if isinstance(e, (int, float)):
-                e = (ca.SX if isinstance(x, ca.SX) else ca.MX)(float(e))
-            out = ca.SX(e) if isinstance(x, ca.SX) else e
-        except (AttributeError, TypeError, RuntimeError, NotImplementedError) as err:
-            raise PlantError(
-                f"plant {self.name!r}: the economic cost fn(x, u, p, m) failed on CasADi symbols "
-                f"(it must not branch on values): {err}"
-            ) from err
-        if not hasattr(out, "shape") or tuple(out.shape) != (1, 1):
-            raise PlantError(
-                f"plant {self.name!r}: the economic cost must return one scalar expression, got "
-                f"{out!r}"
-            )
-        return out
-
     def economic_numpy(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
         """``l_e`` per row of states ``x`` ``(n, n_x)`` and inputs ``u`` ``(n, n_u)`` or
         ``(n_u,)``: shape ``(n,)``.
@@ -660,31 +393,20 @@ class PlantDefinition:
         Raises:
             PlantError: the plant has no economic cost.
         """
-        if self.economic is None:
-            raise PlantError(f"plant {self.name!r} has no economic stage cost")
-        xa, ua, _, _ = self._batch(np.atleast_2d(np.asarray(x, dtype=np.float64)), u, None)
-        out = self.economic.fn(xa.T, ua.T, self._cached_p(), NUMPY_MATH)
-        return np.broadcast_to(np.asarray(out, dtype=np.float64), (xa.shape[0],)).copy()
+        return derived.economic_numpy(self, x, u)
 
     def economic_casadi(self, x: Any, u: Any) -> Any:
         """``l_e`` of CasADi column vectors ``x`` ``(n_x, 1)``, ``u`` ``(n_u, 1)`` (SX or MX)."""
-        if isinstance(x, ca.SX) and isinstance(u, ca.SX):
-            return self._trace_economic(x, u)
-        return self._economic_symbolic()(x, u)
+        return derived.economic_casadi(self, x, u)
 
     def economic_function(self) -> DefinitionEconomic:
-        """The economic cost as an ``l_e`` of :mod:`plantsim.objectives` (batched numpy call,
+        """The economic cost as an ``l_e`` of :mod:`plantsim.rewards` (batched numpy call,
         ``symbolic(x, u)``, ``vertex_minimum``).
 
         Raises:
             PlantError: the plant has no economic cost (the message says how to give one).
         """
-        if self.economic is None:
-            raise PlantError(
-                f"plant {self.name!r} has no economic stage cost: give its PlantDefinition an "
-                "economic=EconomicCost(fn=...) (plantsim.plants.base)"
-            )
-        return DefinitionEconomic(self)
+        return derived.economic_function(self)
 
     # ---- identity
     def equations_hash(self) -> str:
@@ -693,7 +415,7 @@ class PlantDefinition:
         version)."""
         h = self._cache.get("equations_hash")
         if h is None:
-            h = hashlib.sha256(str(self._symbolic()["xdot_p"]).encode()).hexdigest()
+            h = hashlib.sha256(str(derived.symbolic(self)["xdot_p"]).encode()).hexdigest()
             self._cache["equations_hash"] = h
         return h
 
@@ -718,210 +440,3 @@ class PlantDefinition:
             "equations": self.equations_hash(),
         }
         return hashlib.sha256(_canonical(key).encode()).hexdigest()
-
-
-@dataclass(frozen=True, eq=False)
-class DerivedEnclosureModel:
-    """A :class:`PlantDefinition` as an :class:`plantsim.invariance.EnclosureModel`.
-
-    ``jacobian_bounds`` evaluates the SX graph of ``(∂f/∂x, ∂f/∂u, ∂f/∂w)`` in interval
-    arithmetic over each box (:class:`~plantsim.plants.intervals.IntervalFunction`): sound with
-    outward rounding, ``[-inf, inf]`` where the Jacobian is undefined somewhere in the box (the
-    pair is then rejected). Bounds can be looser than exact ranges where a variable occurs
-    several times in one entry.
-
-    Attributes:
-        definition: the plant.
-        spec: ``definition.spec``.
-    """
-
-    definition: PlantDefinition
-    spec: PlantSpec = field(init=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "spec", self.definition.spec)
-        object.__setattr__(self, "_ifun", self.definition.interval_jacobian())
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (DerivedEnclosureModel, (self.definition,))
-
-    def rhs(
-        self, x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        """``F(x, u, w)`` for batches of shapes ``(n, n_x)``, ``(n, n_u)``, ``(n, n_w)``."""
-        return self.definition.numpy_rhs(x, u, w)
-
-    def jacobian_bounds(
-        self,
-        x_lo: NDArray[np.float64],
-        x_hi: NDArray[np.float64],
-        u_lo: NDArray[np.float64],
-        u_hi: NDArray[np.float64],
-        w_lo: NDArray[np.float64],
-        w_hi: NDArray[np.float64],
-    ) -> Any:
-        """Interval bounds of the Jacobians over the boxes (batches of shape ``(n, ·)``), as a
-        :class:`plantsim.invariance.JacobianBounds`."""
-        from plantsim.invariance import JacobianBounds
-
-        (jxl, jxh), (jul, juh), (jwl, jwh) = self._ifun([x_lo, u_lo, w_lo], [x_hi, u_hi, w_hi])
-        ju = np.maximum(np.abs(jul), np.abs(juh))
-        jw = np.maximum(np.abs(jwl), np.abs(jwh))
-        return JacobianBounds(jxl, jxh, ju, jw)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Identity for set hashes: plant name, parameter values, equations, and that the
-        Jacobian bounds are the derived interval ones (so such sets never pass for sets computed
-        with hand-derived bounds)."""
-        d = self.definition
-        return {
-            "model": d.name,
-            "params": {prm.name: prm.value for prm in d.parameters},
-            "equations_hash": d.equations_hash(),
-            "jacobian_bounds": "interval",
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class DerivedSensitivityModel(DerivedEnclosureModel):
-    """A :class:`PlantDefinition` as the ``SensitivityModel`` of the robust sound check
-    (:class:`controllers.robust.SoundCheck`), every bound derived from the equations.
-
-    On top of :class:`DerivedEnclosureModel` (``rhs``, interval ``jacobian_bounds``):
-
-    * ``point_jacobians`` — ``(∂f/∂x, ∂f/∂w)`` at points (the CasADi Jacobian function);
-    * ``disturbance_jacobian_spread`` — ``hi - lo`` of the interval enclosure of ``∂f/∂w`` over a
-      box: at least ``sup - inf`` of every entry (0 where ``∂f/∂w`` is a constant);
-    * ``jacobian_variation`` — ``max(|lo|, |hi|)`` of the interval enclosures of ``∂²f/∂x∂x``
-      and ``∂²f/∂x∂w`` over a box: bounds of ``|∂(∂f/∂x)_ij/∂x_k|`` and ``|∂(∂f/∂x)_ij/∂w_l|``;
-      ``inf`` where an expression is undefined somewhere in the box.
-
-    The intervals are the natural interval extensions of the SX graphs with outward rounding
-    (:mod:`plantsim.plants.intervals`: sound, possibly wider than the exact ranges). The paper's
-    CSTR keeps its closed forms and its C code (:class:`controllers.robust.CSTRSensitivityModel`);
-    tests check these derived bounds contain sampled second derivatives, and the CSTR's closed
-    forms.
-    """
-
-    constant_disturbance_jacobian = False
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        object.__setattr__(self, "_iso", self.definition.interval_second_derivatives())
-        object.__setattr__(self, "_jac", self.definition.jacobian_function())
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (DerivedSensitivityModel, (self.definition,))
-
-    def point_jacobians(
-        self, x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(∂f/∂x, ∂f/∂w)`` at rows ``x`` ``(n, n_x)``, ``u``, ``w``: shapes
-        ``(n, n_x, n_x)``, ``(n, n_x, n_w)``."""
-        # the sound check's inner loop: the CasADi Jacobian directly (rows validated by the
-        # check), the blocks of the n points side by side in its outputs
-        n = x.shape[0]
-        A, _, E = self._jac(x.T, np.ascontiguousarray(u.T), np.ascontiguousarray(w.T))  # type: ignore[attr-defined]
-        a, e = A.full(), E.full()
-        n_x, n_w = self.spec.n_x, self.spec.n_w
-        return (
-            a.reshape(n_x, n, n_x).transpose(1, 0, 2),
-            e.reshape(n_x, n, n_w).transpose(1, 0, 2),
-        )
-
-    def rhs(
-        self, x: NDArray[np.float64], u: NDArray[np.float64], w: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        """``F(x, u, w)`` for batches of shapes ``(n, n_x)``, ``(n, n_u)``, ``(n, n_w)`` (the
-        numpy form without input validation: the sound check's inner loop)."""
-        d = self.definition
-        cols = d.rhs(x.T, u.T, w.T, d._cached_p(), NUMPY_MATH)
-        out = np.empty(x.shape)
-        for i, c in enumerate(cols):
-            out[:, i] = c
-        return out
-
-    def _second(
-        self, x_lo: NDArray[np.float64], x_hi: NDArray[np.float64], u: NDArray[np.float64],
-        w_lo: NDArray[np.float64], w_hi: NDArray[np.float64],
-    ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:  # fmt: skip
-        n = x_lo.shape[0]
-        ub = np.broadcast_to(np.asarray(u, dtype=np.float64), (n, self.spec.n_u))
-        wl = np.broadcast_to(np.asarray(w_lo, dtype=np.float64), (n, self.spec.n_w))
-        wh = np.broadcast_to(np.asarray(w_hi, dtype=np.float64), (n, self.spec.n_w))
-        return self._iso([x_lo, ub, wl], [x_hi, ub, wh])  # type: ignore[attr-defined]
-
-    def disturbance_jacobian_spread(
-        self,
-        x_lo: NDArray[np.float64],
-        x_hi: NDArray[np.float64],
-        u: NDArray[np.float64],
-        w_lo: NDArray[np.float64],
-        w_hi: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """A bound on ``sup - inf`` of each entry of ``∂f/∂w`` over the boxes, ``(n, n_x, n_w)``
-        (``inf`` where undefined)."""
-        (elo, ehi), _, _ = self._second(x_lo, x_hi, u, w_lo, w_hi)
-        with np.errstate(invalid="ignore"):
-            d = ehi - elo
-        return np.where(np.isnan(d), np.inf, d)
-
-    def jacobian_variation(
-        self,
-        x_lo: NDArray[np.float64],
-        x_hi: NDArray[np.float64],
-        u: NDArray[np.float64],
-        w_lo: NDArray[np.float64],
-        w_hi: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Bounds of ``|∂(∂f/∂x)_ij / ∂x_k|`` and ``|∂(∂f/∂x)_ij / ∂w_l|`` over the boxes,
-        shapes ``(n, n_x, n_x, n_x)`` and ``(n, n_x, n_x, n_w)``; ``inf`` where undefined."""
-        n, n_x, n_w = x_lo.shape[0], self.spec.n_x, self.spec.n_w
-        _, (hxl, hxh), (hwl, hwh) = self._second(x_lo, x_hi, u, w_lo, w_hi)
-        Hx = np.maximum(np.abs(hxl), np.abs(hxh)).reshape(n, n_x, n_x, n_x)
-        Hw = np.maximum(np.abs(hwl), np.abs(hwh)).reshape(n, n_x, n_x, n_w)
-        return np.where(np.isnan(Hx), np.inf, Hx), np.where(np.isnan(Hw), np.inf, Hw)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The enclosure model's identity, with the derived second derivatives named."""
-        return {**super().to_dict(), "second_derivative_bounds": "interval"}
-
-
-@dataclass(frozen=True, eq=False)
-class DefinitionEconomic:
-    """A definition's :class:`EconomicCost` as the ``l_e`` of :mod:`plantsim.objectives`.
-
-    ``l_e(x (n, n_x), u (n, n_u)) -> (n,)`` (numpy) and ``symbolic(x, u)`` (CasADi columns).
-
-    Attributes:
-        definition: the plant (its parameter values are the ones used).
-    """
-
-    definition: PlantDefinition
-
-    @property
-    def vertex_minimum(self) -> bool:
-        """Whether ``min l_e`` over a polytope times ``U`` is at vertices (the cost says so)."""
-        econ = self.definition.economic
-        return bool(econ is not None and econ.vertex_minimum)
-
-    def __call__(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        return self.definition.economic_numpy(x, u)
-
-    def symbolic(self, x: Any, u: Any) -> Any:
-        """``l_e`` of CasADi column vectors."""
-        return self.definition.economic_casadi(x, u)
-
-    def __repr__(self) -> str:
-        econ = self.definition.economic
-        return f"DefinitionEconomic({self.definition.name!r}: {econ.doc if econ else 'none'})"
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready identity: plant, what the cost is, its unit and parameters."""
-        econ = self.definition.economic
-        return {
-            "plant": self.definition.name,
-            "doc": econ.doc if econ else "",
-            "unit": econ.unit if econ else "",
-            "params": {prm.name: prm.value for prm in self.definition.parameters},
-        }
