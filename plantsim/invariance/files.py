@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,12 @@ from plantsim.invariance.enclosures import Enclosures
 from plantsim.invariance.grid import Grid
 from plantsim.invariance.models import CSTREnclosureModel, EnclosureModel
 from plantsim.invariance.settings import CISConfig, FitConfig
-from plantsim.invariance.verify import Verification, content_key, verify_invariant_set
+from plantsim.invariance.verify import (
+    Verification,
+    _canonical,
+    content_key,
+    verify_invariant_set,
+)
 from plantsim.io import (
     CorruptFileError,
     MissingFileError,
@@ -52,10 +56,6 @@ __all__ = [
 
 FORMAT_VERSION = 1
 """Version of the set file format and of the algorithm; part of every hash."""
-
-
-def _canonical(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 def model_hash(spec: PlantSpec, model: dict[str, Any], robust: bool) -> str:

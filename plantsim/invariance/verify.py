@@ -27,6 +27,7 @@ JSON document and the ``.npz`` bytes) and the model; nothing about them is writt
 from __future__ import annotations
 
 import hashlib
+import json
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -78,10 +79,13 @@ _CACHE: dict[str, Verification] = {}
 _LOCK = threading.Lock()
 
 
+def _canonical(obj: Any) -> str:
+    """Canonical JSON of ``obj`` (sorted keys, no spaces, no NaN): what the set hashes hash."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
 def content_key(doc: dict[str, Any], npz_bytes: bytes, model: dict[str, Any]) -> str:
     """SHA-256 of a set file's parsed JSON document, its ``.npz`` bytes and the model identity."""
-    from plantsim.invariance.files import _canonical
-
     h = hashlib.sha256()
     for part in (_canonical(doc).encode(), npz_bytes, _canonical(model).encode()):
         h.update(hashlib.sha256(part).digest())

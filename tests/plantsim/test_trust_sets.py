@@ -25,8 +25,13 @@ from plantsim.invariance import (
     load_invariant_set,
     load_set,
 )
-from plantsim.invariance.files import _canonical, _hashable
-from plantsim.invariance.verify import SetCertificateError, clear_cache, verify_invariant_set
+from plantsim.invariance.files import _hashable
+from plantsim.invariance.verify import (
+    SetCertificateError,
+    _canonical,
+    clear_cache,
+    verify_invariant_set,
+)
 from plantsim.io import CorruptFileError
 
 CFG = CISConfig(n_cells=(48, 48), n_inputs=(13,), substeps=4, outer=False)
