@@ -47,7 +47,8 @@ from controllers.batched_ppo import BatchedPPO, _mlp_fast, default_mlp_path, res
 from controllers.ppo import CISPPO, PPOConfig, unchecked_distributions
 from plantsim import native
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv, SafeSet
 from plantsim.fmu_plant import cstr_batch
 from plantsim.sets import Polytope
 

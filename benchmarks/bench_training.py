@@ -37,7 +37,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from controllers.ppo import CISPPO, PPOConfig, unchecked_distributions
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
-from plantsim.envs import CISVecEnv, EnvConfig, SafeSet, scale_state, unscale_action
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv, SafeSet, scale_state, unscale_action
 from plantsim.fmu_plant import cstr_batch, cstr_fmu_path, cstr_parameters
 from plantsim.sets import Polytope
 

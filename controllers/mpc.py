@@ -6,7 +6,7 @@ At every sampling instant, from the measured state ``x``, solve (CasADi + IPOPT)
     s.t.                x_0 = x,   x_{k+1} = f(x_k, u_k, 0)          (the nominal model)
                         u_k ∈ U,   x_{k+1} ∈ R  for k = 0..N-1      (x_N ∈ R: terminal set R)
 
-and apply ``u_0`` (receding horizon). ``r1`` is a :mod:`plantsim.objectives` objective — the
+and apply ``u_0`` (receding horizon). ``r1`` is a :mod:`plantsim.rewards` objective — the
 paper's economic ``l_e = 100 (1 - c_A) V`` by default, or ``economic-zone`` (``l_e + l_z``) — on
 the same convention as the RL reward: a step is scored by the state it produces. ``R`` is the CIS
 (or RCIS) polytope ``A x <= b``, tightened by ``margin`` (see below).
@@ -83,7 +83,7 @@ from numpy.typing import ArrayLike, NDArray
 from plantsim.config import ConfigError, to_dict
 from plantsim.errors import MPCError
 from plantsim.model import CasadiModel, ModelError
-from plantsim.objectives import ObjectiveConfig
+from plantsim.rewards import ObjectiveConfig
 from plantsim.sets import Polytope
 from plantsim.spec import SpecError
 
@@ -107,7 +107,7 @@ class MPCConfig:
 
     Attributes:
         horizon: prediction horizon ``N`` in sampling periods (``N dt``: 20 × 0.1 min = 2 min).
-        objective: the stage reward ``r1`` maximised (a :class:`plantsim.objectives` objective by
+        objective: the stage reward ``r1`` maximised (a :class:`plantsim.rewards` objective by
             name): ``economic`` (paper's ``l_e``) or ``economic-zone`` (``l_e + l_z``); any
             objective with a CasADi form works.
         transcription: ``"collocation"`` (Radau on the right-hand side) or ``"shooting"``

@@ -75,7 +75,8 @@ from numpy.typing import ArrayLike, NDArray
 from controllers.base import Certified, Controller
 from controllers.safety import SafetyCheck, Verdict
 from plantsim.config import ConfigError
-from plantsim.envs import EnvConfig, StageReward, TransitionRules
+from plantsim.env_config import EnvConfig
+from plantsim.envs import StageReward, TransitionRules
 from plantsim.spec import SpecError
 
 __all__ = [

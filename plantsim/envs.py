@@ -3,7 +3,7 @@
 Both environments wrap a plant (here: the *model* used for offline training, ``w = 0``) together
 with a safe set ``S`` (the CIS polytope ``R``, or any object with ``contains(x)`` and
 ``sample(rng, n)``) and implement the paper's three ways of using the CIS, each a separate option of
-:class:`EnvConfig`:
+:class:`~plantsim.env_config.EnvConfig` (:mod:`plantsim.env_config`, light to import):
 
 * **initial-state sampling** (``initial_states``): ``x̂_0`` uniform in ``S`` or in the box ``X``;
 * **reward** (``reward_set``): ``r = r1(x̂, u, x̂')`` if ``x̂' ∈`` the reward set, else ``r2``
@@ -12,7 +12,8 @@ with a safe set ``S`` (the CIS polytope ``R``, or any object with ``contains(x)`
 * **state reset** (``state_reset``): when ``x̂'`` leaves the reset set, the state returns to ``x̂``
   and the episode goes on.
 
-"RL without CIS" (paper Sec. 5.4) is :meth:`EnvConfig.without_cis`: all three use ``X``.
+"RL without CIS" (paper Sec. 5.4) is :meth:`EnvConfig.without_cis
+<plantsim.env_config.EnvConfig.without_cis>`: all three use ``X``.
 
 Scaling (a documented contract shared with :mod:`controllers.ppo` and the evaluation):
 
@@ -30,6 +31,7 @@ gives exactly the transitions of ``n`` :class:`CISEnv` with seeds ``seed, seed +
 convention of stable-baselines3's ``DummyVecEnv``), tested in ``tests/plantsim/test_envs.py``.
 
 Example:
+    >>> from plantsim.env_config import EnvConfig
     >>> from plantsim.spec import Box
     >>> cfg = EnvConfig.without_cis()
     >>> (cfg.initial_states, cfg.reward_set, cfg.state_reset)
@@ -52,6 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from plantsim.config import ConfigError
+from plantsim.env_config import EnvConfig
 from plantsim.plant import BatchPlant, Plant
 from plantsim.spec import Box, PlantSpec
 
@@ -59,7 +62,6 @@ __all__ = [
     "CISEnv",
     "CISVecEnv",
     "ConstantReward",
-    "EnvConfig",
     "SafeSet",
     "StageReward",
     "StepInfos",
@@ -69,8 +71,6 @@ __all__ = [
     "scale_action",
 ]
 
-_SET_CHOICES = ("safe", "box")
-_RESET_CHOICES = ("safe", "box", "none")
 # Initial states are drawn from the set in blocks of this many per instance (one set.sample call,
 # e.g. one bounding-box LP of a Polytope, per block instead of per episode). Single and vector
 # envs draw the same blocks from the same generator, so they see the same initial states.
@@ -114,62 +114,6 @@ class ConstantReward:
         self, x: NDArray[np.float64], u: NDArray[np.float64], x_next: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         return np.full(len(x), self.value)
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """Settings of :class:`CISEnv` / :class:`CISVecEnv`; defaults: the paper's with-CIS setup.
-
-    Example:
-        >>> try:
-        ...     EnvConfig(reward_set="cis")
-        ... except ConfigError as e:
-        ...     print(e)
-        EnvConfig.reward_set = 'cis' is not valid; choose one of: safe, box
-    """
-
-    episode_steps: int = 200
-    """Steps per episode (paper Sec. 5.2); an episode ends by truncation after this many."""
-    r1: float = 10_000.0
-    """Constant reward inside the reward set (paper eq. 28), used when no ``StageReward`` given."""
-    r2: float = -1_000.0
-    """Reward when the prediction leaves the reward set (paper eq. 28)."""
-    initial_states: str = "safe"
-    """Where ``x̂_0`` is sampled uniformly: ``"safe"`` (S, paper Sec. 3.1) or ``"box"`` (X)."""
-    reward_set: str = "safe"
-    """The set whose membership of ``x̂'`` earns ``r1``: ``"safe"`` (S) or ``"box"`` (X)."""
-    state_reset: str = "safe"
-    """Reset ``x̂' := x̂`` when ``x̂'`` leaves ``"safe"`` (S) or ``"box"`` (X); ``"none"``: no
-    reset, the episode *terminates* when ``x̂'`` leaves X (its last observation is clipped to the
-    observation space; ``info["x"]`` keeps the true state)."""
-
-    def __post_init__(self) -> None:
-        if self.episode_steps < 1:
-            raise ConfigError(f"EnvConfig.episode_steps must be >= 1, got {self.episode_steps}")
-        if not self.r1 > self.r2:
-            raise ConfigError(
-                f"EnvConfig needs r1 > r2 (paper Sec. 3.1), got r1 = {self.r1}, r2 = {self.r2}"
-            )
-        for name, choices in (
-            ("initial_states", _SET_CHOICES),
-            ("reward_set", _SET_CHOICES),
-            ("state_reset", _RESET_CHOICES),
-        ):
-            v = getattr(self, name)
-            if v not in choices:
-                raise ConfigError(
-                    f"EnvConfig.{name} = {v!r} is not valid; choose one of: {', '.join(choices)}"
-                )
-
-    @classmethod
-    def without_cis(cls, **kw: Any) -> EnvConfig:
-        """RL without CIS (paper Sec. 5.4): sampling, reward and reset all on the box X."""
-        return cls(**{"initial_states": "box", "reward_set": "box", "state_reset": "box", **kw})
-
-    @property
-    def max_score(self) -> float:
-        """Highest possible episode score with the constant ``r1`` (``200 × 10,000 = 2e6``)."""
-        return self.episode_steps * self.r1
 
 
 def scale_state(x: ArrayLike, X: Box) -> NDArray[np.float32]:

@@ -112,7 +112,7 @@ class OutsideSetError(SpecError):
 class ObjectiveError(ConfigError):
     """An objective is mis-specified or breaks ``min r1 > r2`` over the reward set.
 
-    Raised by ``plantsim.objectives``.
+    Raised by ``plantsim.rewards``.
     """
 
 

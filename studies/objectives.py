@@ -1,7 +1,7 @@
 """Control objectives (paper Sec. 3.3, 6.4, Table 4, Fig. 9) and an economic MPC baseline.
 
 Agents are trained offline on the RCIS ``R_r`` (initial states, reward, reset: the robust offline
-setup) with ``r1`` replaced by an objective of :mod:`plantsim.objectives` — by default the
+setup) with ``r1`` replaced by an objective of :mod:`plantsim.rewards` — by default the
 paper's three: ``regular`` (eq. 28's constant), ``economic`` (``l_e = 100 (1 - c_A) V``) and
 ``economic-zone`` (``l_e + l_z``, zone 348-352 K). Each then runs online under the robust Safety
 Supervisor (by default the sound worst-case check, the one whose "stays in R_r" is a guarantee;
@@ -18,7 +18,7 @@ Table 4, the paired comparison (in how many episodes each agent beats ``regular`
 the zone, the steady-state neighbourhood each settles in (mean of the last 50 states) against the
 economic optimum over ``R_r``, time per step (median, p95). The ``r2`` of each objective is
 checked over ``R_r`` (``min r1 > r2``, paper Sec. 3.3) and, where the paper's ``-1,000`` leaves
-less than 500 of slack, lowered as :func:`plantsim.objectives.suggest_r2` says — recorded.
+less than 500 of slack, lowered as :func:`plantsim.rewards.suggest_r2` says — recorded.
 Figures: ``fig9_states.png`` (economic vs economic-zone from one state, zone band, optimum),
 ``inputs.png``, ``le_per_episode.png``. CSVs: ``episodes.csv``, ``trajectories_fig9.csv``.
 
@@ -52,10 +52,10 @@ from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.disturbance import UniformDisturbance
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
-from plantsim.objectives import ObjectiveConfig, check_objective, suggest_r2
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
+from plantsim.rewards import ObjectiveConfig, check_objective, suggest_r2
 from studies.common import (
     PRESETS,
     TRAINERS,
@@ -497,8 +497,8 @@ def _run_mpc(
 ) -> dict[str, Any]:  # fmt: skip
     """The economic MPC on the same episodes: alone, and under the supervisor (no learning)."""
     from controllers.mpc import EconomicMPC, MPCConfig
-    from plantsim.objectives import make_objective
     from plantsim.progress import progress
+    from plantsim.rewards import make_objective
     from studies.online_stability import _episode_row
 
     rp = rp or resolve_plant()

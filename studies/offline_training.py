@@ -42,7 +42,8 @@ from numpy.typing import NDArray
 
 from controllers.ppo import CISPPO, PPOConfig, check_memory
 from plantsim.config import ConfigError, from_dict, to_dict
-from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv, SafeSet
 from plantsim.io import CorruptFileError, read_json, seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.sets import Polytope

@@ -73,7 +73,7 @@ from plantsim.disturbance import (
     WorstCaseConfig,
     WorstCaseDisturbance,
 )
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from studies.common import (

@@ -46,7 +46,7 @@ from controllers.ppo import CISPPO
 from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepModel
 from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
 from plantsim.config import ConfigError, from_dict, to_dict
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import (
     CorruptFileError,
     check_sealed,

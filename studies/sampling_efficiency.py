@@ -32,7 +32,7 @@ import numpy as np
 
 from controllers.ppo import PPOConfig
 from plantsim.config import ConfigError, to_dict
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from studies.common import (

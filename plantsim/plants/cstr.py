@@ -68,7 +68,7 @@ def cstr_definition_economic(x: Any, u: Any, p: Any, m: Any) -> Any:
     """The paper's economic performance ``l_e = 100 (1 - c_A) V`` (Sec. 6.4; score units per
     step, 100 per mol of A converted in the reactor volume ``V``), in the ``fn(x, u, p, m)`` form
     of :class:`~plantsim.plants.base.EconomicCost`; the same operations, in the same order, as
-    :class:`plantsim.objectives.CSTREconomic`."""
+    :class:`plantsim.rewards.CSTREconomic`."""
     return 100.0 * (1.0 - x[0]) * p.V
 
 

@@ -30,7 +30,8 @@ from controllers.batched_ppo import (
 from controllers.ppo import CISPPO, PPOConfig, RewardNormalizer
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISVecEnv, EnvConfig, scale_state
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv, scale_state
 from plantsim.spec import Box, PlantSpec
 from tests.standins import LinearBatch, band_polytope
 

@@ -28,7 +28,7 @@ from plantsim.invariance import (
     compute_invariant_set,
 )
 from plantsim.model import CasadiModel, cstr_model
-from plantsim.objectives import ObjectiveConfig, ObjectiveError, make_objective
+from plantsim.rewards import ObjectiveConfig, ObjectiveError, make_objective
 from plantsim.sets import Polytope
 from plantsim.spec import Box
 from studies.runner import Trajectory, run_closed_loop

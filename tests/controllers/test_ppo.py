@@ -14,7 +14,8 @@ from controllers.base import Controller
 from controllers.ppo import CISPPO, PPOConfig, _NumpyActor
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISEnv, CISVecEnv, EnvConfig, scale_action, scale_state
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISEnv, CISVecEnv, scale_action, scale_state
 from plantsim.io import CorruptFileError
 from plantsim.spec import PlantSpec, SpecError
 from tests.standins import LinearBatch, LinearPlant, band_polytope

@@ -24,7 +24,8 @@ from controllers.safety import (
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISVecEnv, EnvConfig
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import FMUError, cstr_batch, cstr_plant
 from plantsim.invariance import (
     CISConfig,

@@ -9,10 +9,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
+from plantsim.env_config import EnvConfig
 from plantsim.envs import (
     CISEnv,
     CISVecEnv,
-    EnvConfig,
     StepInfos,
     scale_action,
     scale_state,

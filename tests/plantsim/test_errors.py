@@ -24,7 +24,7 @@ from plantsim.invariance import (
 )
 from plantsim.io import CorruptFileError, MissingFileError
 from plantsim.model import ModelError
-from plantsim.objectives import ObjectiveError
+from plantsim.rewards import ObjectiveError
 from plantsim.sets import EmptySetError, PolytopeError
 from plantsim.spec import Box, SpecError
 from studies.cli import main as cli_main

@@ -12,9 +12,9 @@ import pytest
 from controllers.robust import CSTRSensitivityModel, SoundCheck
 from plantsim.cstr import CSTR_SPEC
 from plantsim.economics import cstr_economic_steady_state, plant_economic_steady_state
-from plantsim.objectives import ObjectiveError, check_objective, make_objective
 from plantsim.plants import CSTR, VAN_DE_VUSSE, PlantError
 from plantsim.plants.base import EconomicCost, ZoneSpec
+from plantsim.rewards import ObjectiveError, check_objective, make_objective
 from plantsim.sets import Polytope
 
 VDV = VAN_DE_VUSSE

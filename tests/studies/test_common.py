@@ -14,7 +14,7 @@ import pytest
 
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import write_json_atomic
 from studies import common
 from studies.common import (

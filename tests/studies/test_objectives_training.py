@@ -16,7 +16,7 @@ from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch
 from plantsim.invariance import CISConfig, CSTREnclosureModel, FitConfig, compute_invariant_set
 from plantsim.io import read_json
-from plantsim.objectives import ObjectiveConfig
+from plantsim.rewards import ObjectiveConfig
 from studies import objectives
 from studies.objectives import ObjectivesConfig
 

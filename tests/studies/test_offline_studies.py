@@ -18,7 +18,7 @@ import torch as th
 from controllers.ppo import CISPPO, PPOConfig
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import read_json, write_json_atomic
 from studies import offline_training, sampling_efficiency
 from studies.common import config_from_args, load_preset, load_safe_set, prepare_test_states

@@ -12,7 +12,8 @@ import pytest
 from controllers.ppo import CISPPO, PPOConfig
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISVecEnv, EnvConfig
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch
 from plantsim.invariance import CISConfig, CSTREnclosureModel, compute_invariant_set
 from plantsim.io import read_json

@@ -13,7 +13,7 @@ import torch as th
 from controllers.ppo import PPOConfig
 from plantsim.config import to_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import write_json_atomic
 from studies.common import load_safe_set, prepare_test_states
 from studies.evaluation import EvalConfig

@@ -1,4 +1,4 @@
-"""Control objectives as the pluggable ``r1`` of the reward (paper Sec. 3.3 and Sec. 6.4).
+"""The ``r1`` rewards: control objectives as the pluggable ``r1`` (paper Sec. 3.3 and Sec. 6.4).
 
 The reward of paper eq. (9) is ``r = r1`` when the prediction ``x̂'`` stays in the reward set
 ``R`` and ``r = r2`` otherwise. Here ``r1`` carries the control objective; every objective is a

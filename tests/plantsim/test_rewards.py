@@ -11,8 +11,9 @@ import pytest
 
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import EnvConfig, StageReward, TransitionRules
-from plantsim.objectives import (
+from plantsim.env_config import EnvConfig
+from plantsim.envs import StageReward, TransitionRules
+from plantsim.rewards import (
     OBJECTIVES,
     CSTREconomic,
     Economic,
