@@ -156,7 +156,7 @@ class BindingError(PlantsimError, ValueError):
 class PlantError(PlantsimError, ValueError):
     """A plant definition is malformed, or a name (plant, parameter) is unknown.
 
-    Raised by ``plantsim.plants.base``.
+    Raised by ``plantsim.plants.base`` and ``plantsim.plants.derived``.
     """
 
 
@@ -178,7 +178,8 @@ class TaskStateError(PlantsimError, ValueError):
 class FMUError(PlantsimError, RuntimeError):
     """The FMU could not be loaded, or an FMI call did not return fmi2OK/fmi2Warning.
 
-    Raised by ``plantsim.fmu_plant``.
+    Raised by ``plantsim.fmi``, ``plantsim.fmu_base``, ``plantsim.fmu_plant``,
+    ``plantsim.fmu_batch`` and ``plantsim.binding``.
     """
 
 
