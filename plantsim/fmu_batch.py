@@ -37,10 +37,11 @@ class FMUPlantBatch(FMUPlantBase):
     Args:
         path: the ``.fmu`` file.
         n: number of instances (at least 1).
-        spec, parameters, disturbance_nominal, binding: as for :class:`FMUPlant`.
+        spec, parameters, disturbance_nominal, binding: as for
+            :class:`~plantsim.fmu_plant.FMUPlant`.
         x0: initial states ``(n, n_x)`` or one ``(n_x,)`` for all (default: start values).
-        allow_outside: as for :class:`FMUPlant` (resets outside ``X``, steps outside ``U`` /
-            ``W``).
+        allow_outside: as for :class:`~plantsim.fmu_plant.FMUPlant` (resets outside ``X``, steps
+            outside ``U`` / ``W``).
     """
 
     def __init__(
