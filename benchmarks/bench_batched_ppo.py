@@ -49,7 +49,8 @@ from controllers.ppo import CISPPO, unchecked_distributions
 from controllers.ppo_config import PPOConfig
 from plantsim import native
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv, SafeSet
 from plantsim.fmu_plant import cstr_batch
 from plantsim.sets import Polytope
 

@@ -29,7 +29,7 @@ from controllers.ppo import CISPPO
 from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepModel
 from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
 from plantsim.config import ConfigError
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import CorruptFileError, check_sealed, read_json, seal, write_json_atomic
 from plantsim.plant_config import ResolvedPlant, resolve_plant
 from plantsim.spec import PlantSpec

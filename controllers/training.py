@@ -29,7 +29,8 @@ from controllers.evaluation import EvalConfig, array_digest, failure_rate, load_
 from controllers.ppo import CISPPO
 from controllers.ppo_config import PPOConfig, check_memory
 from plantsim.config import ConfigError, from_dict, to_dict
-from plantsim.envs import CISVecEnv, EnvConfig, SafeSet
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv, SafeSet
 from plantsim.io import CorruptFileError, read_json, seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.set_files import load_safe_set

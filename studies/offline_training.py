@@ -47,7 +47,7 @@ from controllers.training import (
     running_mean,
 )
 from plantsim.config import to_dict
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from plantsim.set_files import load_safe_set

@@ -83,7 +83,7 @@ from plantsim.disturbance import (
     WorstCaseConfig,
     WorstCaseDisturbance,
 )
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.set_files import file_digest, load_certified_set, load_safe_set

@@ -43,7 +43,7 @@ from controllers.online import load_agent, nominal_supervisor, row_keys, run_onl
 from controllers.ppo import CISPPO
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, to_dict
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.set_files import file_digest, load_certified_set

@@ -33,7 +33,7 @@ from controllers.evaluation import EvalConfig, prepare_test_states
 from controllers.ppo_config import PPOConfig
 from controllers.training import TRAINERS, check_trainer, plan_run, plant_args, run_trainings
 from plantsim.config import ConfigError, to_dict
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from plantsim.set_files import load_safe_set

@@ -25,7 +25,8 @@ from controllers.ppo_config import PPOConfig
 from controllers.reward_scale import ReturnScale
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISVecEnv, EnvConfig, scale_state
+from plantsim.env_config import EnvConfig
+from plantsim.envs import CISVecEnv, scale_state
 from plantsim.spec import Box, PlantSpec
 from tests.standins import LinearBatch, band_polytope
 

@@ -19,7 +19,7 @@ from controllers.ppo_config import PPOConfig
 from controllers.training import running_mean, train_and_evaluate, train_and_evaluate_group
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from plantsim.io import write_json_atomic
 from plantsim.set_files import load_safe_set
 from plantsim.sweep import Job, Task, execute

@@ -11,7 +11,7 @@ import pytest
 
 from controllers.evaluation import EvalConfig
 from plantsim.config import ConfigError
-from plantsim.envs import EnvConfig
+from plantsim.env_config import EnvConfig
 from studies import common
 from studies.common import check_episode_steps, check_preset, check_study_basics
 
