@@ -50,9 +50,10 @@ from controllers.ppo_config import PPOConfig
 from plantsim import native
 from plantsim.cstr import CSTR_SPEC
 from plantsim.env_config import EnvConfig
-from plantsim.envs import CISVecEnv, SafeSet
+from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch
 from plantsim.sets import Polytope
+from plantsim.transitions import SafeSet
 
 SEEDS_PER_TRAINER = (1, 5, 10, 20)  # 10: the studies' default seeds_per_task
 DEFAULT_SET = Path("results/sets/cis.json")

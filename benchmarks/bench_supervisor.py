@@ -52,10 +52,10 @@ from controllers.ppo import CISPPO
 from controllers.safety import FMUModel, NominalCheck
 from controllers.supervisor import SafetySupervisor
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import scale_state
 from plantsim.fmu_plant import cstr_plant
 from plantsim.model import cstr_model
 from plantsim.sets import Polytope
+from plantsim.transitions import scale_state
 
 
 def band() -> Polytope:

@@ -39,9 +39,10 @@ from controllers.ppo import CISPPO, unchecked_distributions
 from controllers.ppo_config import PPOConfig
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
 from plantsim.env_config import EnvConfig
-from plantsim.envs import CISVecEnv, SafeSet, scale_state, unscale_action
+from plantsim.envs import CISVecEnv
 from plantsim.fmu_plant import cstr_batch, cstr_fmu_path, cstr_parameters
 from plantsim.sets import Polytope
+from plantsim.transitions import SafeSet, scale_state, unscale_action
 
 
 class NaiveFMUEnv(gym.Env):

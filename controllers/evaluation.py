@@ -22,10 +22,10 @@ from numpy.typing import NDArray
 
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import SafeSet
 from plantsim.io import CorruptFileError, write_csv_atomic
 from plantsim.plant import BatchPlant
 from plantsim.spec import PlantSpec
+from plantsim.transitions import SafeSet
 
 __all__ = [
     "EvalConfig",

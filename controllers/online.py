@@ -17,7 +17,7 @@ import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,7 +25,6 @@ from numpy.typing import NDArray
 from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.evaluation import array_digest
 from controllers.lqr import LQRController, default_lqr_config
-from controllers.ppo import CISPPO
 from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepModel
 from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
 from plantsim.config import ConfigError
@@ -33,6 +32,9 @@ from plantsim.env_config import EnvConfig
 from plantsim.io import CorruptFileError, check_sealed, read_json, seal, write_json_atomic
 from plantsim.plant_config import ResolvedPlant, resolve_plant
 from plantsim.spec import PlantSpec
+
+if TYPE_CHECKING:
+    from controllers.ppo import CISPPO
 
 __all__ = [
     "episode_row",
@@ -51,6 +53,8 @@ def load_agent(folder: Path, spec: PlantSpec, hint: str) -> CISPPO:
         ConfigError: ``folder`` holds no saved agent; the message names it and adds ``hint``
             (how to make one).
     """
+    from controllers.ppo import CISPPO
+
     if not (folder / "agent.json").exists():
         raise ConfigError(f"no saved agent in {folder.resolve()}; {hint}")
     return CISPPO.load(folder, spec)
@@ -149,6 +153,7 @@ def run_online(
     Returns:
         The final agent, one row per episode and the supervisor's counters.
     """
+    from controllers.ppo import CISPPO
     from plantsim.progress import progress
 
     plant = plant or resolve_plant()

@@ -47,9 +47,9 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from controllers.ppo_config import PPOConfig
 from controllers.reward_scale import ReturnScale
 from plantsim.config import ConfigError, from_dict, to_dict
-from plantsim.envs import scale_action, scale_state, unscale_action
 from plantsim.io import CorruptFileError, read_json, write_bytes_atomic, write_json_atomic
 from plantsim.spec import PlantSpec, SpecError
+from plantsim.transitions import scale_action, scale_state, unscale_action
 
 __all__ = ["CISPPO", "PPOController", "RewardNormalizer", "unchecked_distributions"]
 

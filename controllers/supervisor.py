@@ -9,7 +9,7 @@ At each state ``x_k`` of the online loop (paper Sec. 3.2, Fig. 1):
 3. safe: ``u`` is applied. Unsafe and fewer than ``max_itr`` updates made: the agent is updated
    with ``n_tuples`` tuples gathered at ``x_k`` — inputs drawn from its stochastic policy there,
    each scored by the offline environment's own reward and state-reset code
-   (:class:`~plantsim.envs.TransitionRules`: ``r1`` if ``x̂' ∈ R`` else ``r2``; ``x̂' := x_k``
+   (:class:`~plantsim.transitions.TransitionRules`: ``r1`` if ``x̂' ∈ R`` else ``r2``; ``x̂' := x_k``
    when it leaves ``R``) — and asked again;
 4. after ``max_itr`` updates: the backup controller's input if it passes the same validation and
    check, else the set's **certified backup table** (:class:`~plantsim.invariance.BackupTable`).
@@ -76,8 +76,8 @@ from controllers.base import Certified, Controller
 from controllers.safety import SafetyCheck, Verdict
 from plantsim.config import ConfigError
 from plantsim.env_config import EnvConfig
-from plantsim.envs import StageReward, TransitionRules
 from plantsim.spec import SpecError
+from plantsim.transitions import StageReward, TransitionRules
 
 __all__ = [
     "BackupSource",

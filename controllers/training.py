@@ -20,17 +20,15 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controllers.evaluation import EvalConfig, array_digest, failure_rate, load_test_states
-from controllers.ppo import CISPPO
 from controllers.ppo_config import PPOConfig, check_memory
 from plantsim.config import ConfigError, from_dict, to_dict
 from plantsim.env_config import EnvConfig
-from plantsim.envs import CISVecEnv, SafeSet
 from plantsim.io import CorruptFileError, read_json, seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, ResolvedPlant, resolve_plant
 from plantsim.set_files import load_safe_set
@@ -45,6 +43,10 @@ from plantsim.sweep import (
     save_task_state,
     sweep_task,
 )
+from plantsim.transitions import SafeSet
+
+if TYPE_CHECKING:
+    pass
 
 __all__ = [
     "RUNNING_WINDOW",
@@ -162,6 +164,9 @@ def train_and_evaluate(args: dict[str, Any], progress: Callable[[int], None]) ->
         ``failure_rate`` (fraction), ``n_failed``, ``policy_digest``), ``seconds_train`` and
         ``seconds_eval`` (wall time, s), ``steps_per_second`` (training env-steps per second).
     """
+    from controllers.ppo import CISPPO
+    from plantsim.envs import CISVecEnv
+
     inp = load_inputs(args)
     ppo, ev, x0, plant = inp.ppo, inp.ev, inp.x0, inp.plant
     agent = CISPPO(CISVecEnv(plant.batch(ppo.n_envs), inp.S, inp.env), plant.spec, ppo)
@@ -210,6 +215,7 @@ def train_and_evaluate_group(
         ConfigError: ``seeds`` is empty or ``agent_dirs`` has another length.
     """
     from controllers.batched import BatchedPPO
+    from plantsim.envs import CISVecEnv
 
     seeds, agent_dirs = list(args["seeds"]), list(args["agent_dirs"])
     if not seeds or len(agent_dirs) != len(seeds):
@@ -484,6 +490,8 @@ def _agent_matches(agent_dir: str | None, result: dict[str, Any], spec: PlantSpe
     """Whether ``agent_dir`` (if any) holds the agent of ``result``'s last checkpoint."""
     if not agent_dir:
         return True
+    from controllers.ppo import CISPPO
+
     try:
         agent = CISPPO.load(agent_dir, spec)
     except (CorruptFileError, ConfigError):

@@ -2,7 +2,8 @@
 
 The reward of paper eq. (9) is ``r = r1`` when the prediction ``x̂'`` stays in the reward set
 ``R`` and ``r = r2`` otherwise. Here ``r1`` carries the control objective; every objective is a
-frozen dataclass implementing :class:`plantsim.envs.StageReward` (batch-first, physical units):
+frozen dataclass implementing :class:`plantsim.transitions.StageReward` (batch-first, physical
+units):
 
 - ``regular``: ``r1 = 10,000`` (paper eq. 28) — :class:`Regular`;
 - ``set-point``: ``r1 = -w ‖(x' - x_s) / s‖_p^q`` (Sec. 3.3) — :class:`SetPoint`;
@@ -943,7 +944,7 @@ def check_objective(
     exact one; for others the sampled minimum is an upper bound on it.
 
     Args:
-        objective: a :class:`~plantsim.envs.StageReward` (e.g. from :func:`make_objective`).
+        objective: a :class:`~plantsim.transitions.StageReward` (e.g. from :func:`make_objective`).
         region: the reward set ``R`` (the CIS/RCIS polytope, or the box X).
         spec: the plant (its input box U and sizes).
         r2: the reward outside ``R`` (paper: -1,000).

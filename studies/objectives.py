@@ -42,14 +42,13 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.online import episode_row, run_online
 from controllers.plant_models import backup_lqr, controller_model, is_cstr, model_plant
-from controllers.ppo import CISPPO
 from controllers.ppo_config import PPOConfig
 from controllers.safety import make_check
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
@@ -70,6 +69,9 @@ from studies.common import (
 )
 from studies.online_robust import _load_rcis
 from studies.study import Study
+
+if TYPE_CHECKING:
+    from controllers.ppo import CISPPO
 
 __all__ = [
     "Objectives",
@@ -307,6 +309,7 @@ def train_objective_agents(args: dict[str, Any], progress: Any) -> dict[str, Any
 @sweep_task("studies.objectives:train_objective_agent")  # the stable name in result files
 def train_objective_agent(args: dict[str, Any], progress: Any) -> dict[str, Any]:
     """One agent with one objective on R_r (a :mod:`plantsim.sweep` task)."""
+    from controllers.ppo import CISPPO
     from plantsim.envs import CISVecEnv
 
     ppo = from_dict(PPOConfig, args["ppo"])
@@ -416,6 +419,8 @@ def _economic_optimum(rp: ResolvedPlant, Rr: Any) -> Any:
 
 def main(config: ObjectivesConfig | None = None) -> Path:
     """Train (or reuse) the agents, run every controller online, write tables and figures."""
+    from controllers.ppo import CISPPO
+
     cfg = config or ObjectivesConfig()
     t_start = time.perf_counter()
     rp = resolve_plant(cfg.plant)
@@ -635,6 +640,7 @@ def _fig9(
     rcis: Any, opt: Any, rp: ResolvedPlant | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """Paper Fig. 9: the economic and economic-zone agents (as trained online) from one state."""
+    from controllers.ppo import CISPPO
     from studies.plots import plot_compared_inputs, plot_compared_states
 
     rp = rp or resolve_plant()

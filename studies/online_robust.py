@@ -58,14 +58,13 @@ import time
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
 from controllers.online import run_online
 from controllers.plant_models import backup_lqr, model_plant
-from controllers.ppo import CISPPO
 from controllers.safety import (
     LINEARIZERS,
     SafetyCheck,
@@ -93,6 +92,9 @@ from studies.common import (
     load_preset,
 )
 from studies.study import Study
+
+if TYPE_CHECKING:
+    from controllers.ppo import CISPPO
 
 __all__ = ["OnlineRobust", "DISTURBANCE_NOTES", "PAPER", "OnlineRobustConfig", "main"]
 
@@ -307,6 +309,8 @@ def _without_agent(cfg: OnlineRobustConfig) -> Path:
 
 def main(config: OnlineRobustConfig | None = None) -> Path:
     """Run (or resume) every arm; returns the results folder."""
+    from controllers.ppo import CISPPO
+
     cfg = config or OnlineRobustConfig()
     t_start = time.perf_counter()
     rp = resolve_plant(cfg.plant)

@@ -32,7 +32,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +40,6 @@ from numpy.typing import NDArray
 from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
 from controllers.online import load_agent, nominal_supervisor, row_keys, run_online
-from controllers.ppo import CISPPO
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, to_dict
 from plantsim.env_config import EnvConfig
@@ -53,6 +52,9 @@ from studies.common import (
     check_study_basics,
 )
 from studies.study import Study
+
+if TYPE_CHECKING:
+    from controllers.ppo import CISPPO
 
 __all__ = ["OnlineStability", "PAPER", "OnlineStabilityConfig", "main"]
 

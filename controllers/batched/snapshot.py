@@ -16,8 +16,9 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
 from controllers.batched.vec_env import ConcatVecEnv, base_env
-from plantsim.envs import CISVecEnv, _InitialStates
+from plantsim.envs import CISVecEnv
 from plantsim.errors import ConfigError
+from plantsim.transitions import InitialStates
 
 if TYPE_CHECKING:
     from controllers.batched.trainer import BatchedPPO
@@ -120,14 +121,14 @@ def _legacy_rng_from(d: Any, where: str) -> np.random.RandomState:
     return r
 
 
-def _sampler_state(s: _InitialStates | None) -> dict[str, Any] | None:
+def _sampler_state(s: InitialStates | None) -> dict[str, Any] | None:
     """An env instance's initial-state sampler as plain data (its region is the env's own)."""
     if s is None:
         return None
     return {"rng": s._rng.bit_generator.state, "block": s._block.copy(), "i": int(s._i)}
 
 
-def _sampler_from(d: Any, region: Any, where: str) -> _InitialStates | None:
+def _sampler_from(d: Any, region: Any, where: str) -> InitialStates | None:
     """The sampler :func:`_sampler_state` described, drawing from ``region`` (checked)."""
     if d is None:
         return None
@@ -148,7 +149,7 @@ def _sampler_from(d: Any, region: Any, where: str) -> _InitialStates | None:
     i = _count(d, "i", where)
     if i > len(block):
         raise ConfigError(f"snapshot entry {where}['i'] = {i} is past its block of {len(block)}")
-    s = _InitialStates(region, np.random.Generator(bit_generator))
+    s = InitialStates(region, np.random.Generator(bit_generator))
     s._block, s._i = np.array(block, copy=True), i
     return s
 

@@ -85,9 +85,9 @@ from controllers.ppo import (
 )
 from controllers.ppo_config import PPOConfig
 from controllers.reward_scale import ReturnScale
-from plantsim.envs import scale_state, unscale_action
 from plantsim.errors import ConfigError
 from plantsim.spec import PlantSpec
+from plantsim.transitions import scale_state, unscale_action
 
 __all__ = ["BatchedPPO"]
 

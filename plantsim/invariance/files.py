@@ -74,8 +74,8 @@ def config_hash(mhash: str, cis: CISConfig, fit: FitConfig, extra: dict[str, Any
 class InvariantSet:
     """A certified (robust) control invariant polytope with its cells and backup table.
 
-    A :class:`~plantsim.envs.SafeSet` itself (``contains``, ``sample``): pass it to an environment
-    or a supervisor as it is. Its ``repr`` is one line (the arrays are not printed).
+    A :class:`~plantsim.transitions.SafeSet` itself (``contains``, ``sample``): pass it to an
+    environment or a supervisor as it is. Its ``repr`` is one line (the arrays are not printed).
 
     Attributes:
         polytope: ``R = {x : A x <= b}``, certified control invariant (robust: for all ``w`` in

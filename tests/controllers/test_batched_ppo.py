@@ -26,8 +26,9 @@ from controllers.reward_scale import ReturnScale
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
 from plantsim.env_config import EnvConfig
-from plantsim.envs import CISVecEnv, scale_state
+from plantsim.envs import CISVecEnv
 from plantsim.spec import Box, PlantSpec
+from plantsim.transitions import scale_state
 from tests.standins import LinearBatch, band_polytope
 
 TINY = PPOConfig(episodes=8, episode_steps=20, n_envs=2, batch_size=20, n_epochs=2, seed=3)
@@ -447,7 +448,7 @@ def test_bad_arguments_name_the_value() -> None:
 
 # -- agents with different rewards in one trainer -------------------------------------------------
 def _reward_venv(n: int, r1: float) -> CISVecEnv:
-    from plantsim.envs import ConstantReward
+    from plantsim.transitions import ConstantReward
 
     return CISVecEnv(LinearBatch(n), band_polytope(), ENV, reward_in=ConstantReward(r1))
 

@@ -16,9 +16,10 @@ from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
 from plantsim.env_config import EnvConfig
-from plantsim.envs import CISEnv, CISVecEnv, scale_action, scale_state
+from plantsim.envs import CISEnv, CISVecEnv
 from plantsim.io import CorruptFileError
 from plantsim.spec import PlantSpec, SpecError
+from plantsim.transitions import scale_action, scale_state
 from tests.standins import LinearBatch, LinearPlant, band_polytope
 
 U_LO, U_HI = CSTR_SPEC.U.lo, CSTR_SPEC.U.hi

@@ -10,16 +10,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
 from plantsim.env_config import EnvConfig
-from plantsim.envs import (
-    CISEnv,
-    CISVecEnv,
-    StepInfos,
-    scale_action,
-    scale_state,
-    unscale_action,
-)
+from plantsim.envs import CISEnv, CISVecEnv, StepInfos
 from plantsim.sets import Polytope
 from plantsim.spec import Box
+from plantsim.transitions import scale_action, scale_state, unscale_action
 from tests.standins import LinearBatch, LinearPlant, band_polytope
 
 

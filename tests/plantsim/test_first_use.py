@@ -18,7 +18,7 @@ import plantsim.io
 from controllers.ppo_config import PPOConfig
 from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC
-from plantsim.envs import CISEnv, CISVecEnv, SafeSet
+from plantsim.envs import CISEnv, CISVecEnv
 from plantsim.fmu_plant import FMUError, FMUPlant, cstr_batch, cstr_fmu_path, cstr_plant
 from plantsim.invariance import (
     CISConfig,
@@ -29,6 +29,7 @@ from plantsim.invariance import (
 )
 from plantsim.io import MissingFileError, resolve_input
 from plantsim.spec import SpecError
+from plantsim.transitions import SafeSet
 
 
 @pytest.fixture(scope="module")

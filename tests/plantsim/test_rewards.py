@@ -12,7 +12,6 @@ import pytest
 from plantsim.config import ConfigError, from_dict
 from plantsim.cstr import CSTR_SPEC
 from plantsim.env_config import EnvConfig
-from plantsim.envs import StageReward, TransitionRules
 from plantsim.rewards import (
     OBJECTIVES,
     CSTREconomic,
@@ -31,6 +30,7 @@ from plantsim.rewards import (
 )
 from plantsim.sets import Polytope
 from plantsim.spec import Box
+from plantsim.transitions import StageReward, TransitionRules
 from tests.standins import band_polytope
 
 X = CSTR_SPEC.X

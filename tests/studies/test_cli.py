@@ -300,3 +300,36 @@ def test_a_study_in_one_file_runs_from_the_command_line(tmp_path: Path) -> None:
     assert len(json.loads((tmp_path / "res/count/paper/results.json").read_text())["counted"]) == 5
     bad = plantsim("study", "count", "--steps", "0")
     assert bad.returncode == 2 and "CountConfig.steps must be >= 1, got 0" in bad.stderr
+
+
+# -- answers at once: no heavy library before the work starts ------------------------------------
+LIGHT = ("torch", "stable_baselines3", "gymnasium", "pyomo", "control", "matplotlib")
+
+
+def _heavy_after(code: str) -> list[str]:
+    out = subprocess.run(
+        [sys.executable, "-c", code + "\nprint(sorted({m.split('.')[0] for m in sys.modules}))"],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return sorted(set(eval(out.stdout.strip().splitlines()[-1])) & set(LIGHT))
+
+
+@pytest.mark.parametrize("name", list(study_entries()))
+def test_a_study_module_and_its_help_import_no_heavy_library(name: str) -> None:
+    target = study_entries()[name].target.partition(":")[0]
+    assert _heavy_after(f"import sys\nimport {target}") == []
+    code = (
+        "import sys\nfrom studies import cli\n"
+        f"try:\n    cli.main(['study', {name!r}, '--help'])\nexcept SystemExit:\n    pass"
+    )
+    assert _heavy_after(code) == []
+
+
+def test_a_config_error_is_found_before_any_heavy_import() -> None:
+    code = (
+        "import sys\nfrom studies import cli\n"
+        "assert cli.main(['study', 'online-robust', '--episodes', '0']) == 2\n"
+        "assert cli.main(['study', 'offline-training', '--ppo.gamma', 'inf']) == 2\n"
+        "assert cli.main(['demo', '--steps', '0']) == 2"
+    )
+    assert _heavy_after(code) == []
