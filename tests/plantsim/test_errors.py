@@ -140,8 +140,9 @@ def test_cli_catches_the_base_class(
         raise Odd("the odd error, naming the bad value 42")
 
     import studies.cli as cli
+    import studies.demo as demo
 
-    monkeypatch.setattr(cli, "_demo", boom)
+    monkeypatch.setattr(demo, "_command", boom)
     assert cli.main(["demo"]) == 2
     err = capsys.readouterr().err
     assert err == "plantsim demo: error: the odd error, naming the bad value 42\n"
@@ -152,8 +153,9 @@ def test_cli_lets_a_bug_keep_its_traceback(monkeypatch: pytest.MonkeyPatch) -> N
         raise KeyError("a bug")
 
     import studies.cli as cli
+    import studies.demo as demo
 
-    monkeypatch.setattr(cli, "_demo", bug)
+    monkeypatch.setattr(demo, "_command", bug)
     with pytest.raises(KeyError):
         cli.main(["demo"])
 
