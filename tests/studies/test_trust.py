@@ -159,7 +159,7 @@ def test_a_malformed_state_is_refused_and_the_task_starts_over(
 
 
 def test_a_state_holds_only_data(tmp_path: Path) -> None:
-    from plantsim.sweep import _CURRENT
+    from plantsim.sweep.tasks import _CURRENT
 
     task = _stateful(tmp_path)
     job = Job(task, str(tmp_path / "r.json"), task.fn, task.digest, task.args, str(tmp_path / "s"))
@@ -179,7 +179,8 @@ def test_a_state_holds_only_data(tmp_path: Path) -> None:
 # -- the trainer's snapshot, through the file format ---------------------------------------------
 def _round_trip(tmp_path: Path, state: object) -> object:
     """``state`` written by save_task_state and read back by load_task_state."""
-    from plantsim.sweep import _CURRENT, load_task_state
+    from plantsim.sweep import load_task_state
+    from plantsim.sweep.tasks import _CURRENT
 
     task = _stateful(tmp_path)
     job = Job(task, str(tmp_path / "r.json"), task.fn, task.digest, task.args, str(tmp_path / "s"))
