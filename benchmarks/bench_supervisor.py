@@ -13,12 +13,14 @@ over interleaved rounds, one core):
 - naive: SB3's ``model.predict(obs, deterministic=True)`` plus ``CasadiModel.step`` (CVODES) and
   ``Polytope.contains`` — what one would write first;
 - baseline (with ``--baseline``): another version of the safe step's three modules —
-  ``controllers/supervisor.py``, ``controllers/safety/nominal.py`` and ``controllers/ppo.py`` —
-  on the same workload, with its own agent, check and plant, interleaved with ours: a before/after
-  in one run (``base act`` and ``base check`` are its pieces). ``--baseline HEAD`` takes them from a
-  git revision (``git show``, read only), a directory takes those of the three it holds, a
-  ``.py`` file is a ``supervisor.py`` alone; a module not given is today's. Both start from the
-  same agent, so their decisions must agree step for step (printed).
+  ``controllers/supervisor/algorithm.py`` (``controllers/supervisor.py`` before the package; the
+  package's other modules are today's), ``controllers/safety/nominal.py`` and
+  ``controllers/ppo.py`` — on the same workload, with its own agent, check and plant, interleaved
+  with ours: a before/after in one run (``base act`` and ``base check`` are its pieces).
+  ``--baseline HEAD`` takes them from a git revision (``git show``, read only), a directory takes
+  those of the three it holds, a ``.py`` file is the supervisor's module alone; a module not given
+  is today's. Both start from the same agent, so their decisions must agree step for step
+  (printed).
 
 Besides the mean per counted step (the target's measure) it prints the median of the single steps,
 which a busy machine's preemptions move much less, and the load average before and after (the
@@ -73,10 +75,10 @@ class _Backup:
 _MODULES = {
     "nominal": ("safety/nominal.py", "safety.py"),
     "ppo": ("ppo.py",),
-    "supervisor": ("supervisor.py",),
+    "supervisor": ("supervisor/algorithm.py", "supervisor.py"),
 }
-"""The safe step's modules, by their paths in ``controllers/`` (in import order; the nominal
-check's module of a revision before the ``controllers/safety/`` package second), as
+"""The safe step's modules, by their paths in ``controllers/`` (in import order; the module of a
+revision before the ``controllers/safety/`` or ``controllers/supervisor/`` package second), as
 ``--baseline`` swaps them."""
 
 
@@ -149,8 +151,9 @@ def main(argv: list[str] | None = None) -> int:
         "--baseline",
         default=None,
         metavar="REV|DIR|FILE",
-        help="another version of supervisor.py, safety/nominal.py and ppo.py to time beside ours: "
-        "a git revision (e.g. HEAD), a folder holding them, or a supervisor.py alone",
+        help="another version of supervisor/algorithm.py, safety/nominal.py and ppo.py to time "
+        "beside ours: a git revision (e.g. HEAD), a folder holding them, or the supervisor's "
+        "module alone",
     )
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)  # states leaving the stand-in band

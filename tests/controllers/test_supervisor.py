@@ -387,7 +387,7 @@ def test_the_safe_step_equals_its_reference_computation(cis) -> None:
 
 
 def test_anchor_memories_reservoir_is_uniform_and_recent_keeps_the_last() -> None:
-    from controllers.supervisor import _Memory
+    from controllers.supervisor.memory import _Memory
 
     res, rec = _Memory(256, 1, 1, "reservoir", [0, 1]), _Memory(256, 1, 1, "recent", [0, 2])
     for i in range(20_000):
@@ -777,7 +777,7 @@ def test_integer_settings_accept_numpy_integers_and_store_ints() -> None:
 
 
 def test_reservoir_draws_in_batches_equal_algorithm_r_with_scalar_draws() -> None:
-    from controllers.supervisor import _Memory
+    from controllers.supervisor.memory import _Memory
 
     class Reference:  # Vitter's algorithm R, one scalar draw per add (the batches' definition)
         def __init__(self, size, seed):
