@@ -68,6 +68,7 @@ from studies.common import (
     sample_std,
 )
 from studies.online_robust import _load_rcis
+from studies.paper import PAPER
 from studies.study import Study
 
 if TYPE_CHECKING:
@@ -83,9 +84,9 @@ __all__ = [
 ]
 
 STUDY = "objectives"
-PAPER_TABLE_4 = {"regular": 964_148, "economic": 985_552, "economic-zone": 996_982}
+PAPER_TABLE_4 = PAPER["table4"].value
 """Paper Table 4: mean L_e over 500 online episodes (RCIS agents, MILP supervisor)."""
-PAPER_FIG_9 = {"economic": 998_595, "economic-zone": 1_006_057}
+PAPER_FIG_9 = PAPER["fig9"].value
 """Paper Sec. 6.4: L_e of the two agents of Fig. 9 from one initial state."""
 ZONE_K = (348.0, 352.0)
 """The paper's temperature zone (K): the CSTR's :class:`~plantsim.plants.base.ZoneSpec`."""

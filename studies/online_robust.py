@@ -91,6 +91,7 @@ from studies.common import (
     check_study_basics,
     load_preset,
 )
+from studies.paper import paper_values
 from studies.study import Study
 
 if TYPE_CHECKING:
@@ -118,17 +119,19 @@ persistent MILP 3-5 ms per check, mostly HiGHS itself, against ~60 µs for the c
 ~10 µs for the sound check in C; 2×10⁶ MILPs would take hours). The MILP computes the closed
 form's number (tested to 1e-6 on 10,000 cases with identical decisions), so the closed-form arm
 stands for it at full scale."""
-PAPER = {
-    "offline_failure_percent_rcis_agent": 6.41,
-    "offline_failure_percent_without_rcis_agent": 34.30,
-    "episodes": 10_000,
-    "left_R_r_milp_percent": 0.0,
-    "left_R_r_nominal_percent": 0.28,
-    "seconds_per_milp": 0.20,
-    "seconds_per_update": 2.0,
-    "sampling_time_seconds": 6.0,
-}
-"""Paper Sec. 6.1-6.3 (Pyomo + Gurobi on an i7-10700)."""
+PAPER = paper_values({
+    "offline_failure_percent_rcis_agent": "robust.rcis_agent_failure",
+    "offline_failure_percent_without_rcis_agent": "robust.without_rcis_failure",
+    "episodes": "online.episodes",
+    "left_R_r_milp_percent": "robust.milp_left",
+    "left_R_r_nominal_percent": "robust.nominal_left",
+    "seconds_per_milp": "timing.milp",
+    "seconds_per_update": "timing.update",
+    "sampling_time_seconds": "timing.dt",
+})  # fmt: skip
+"""Paper Sec. 6.1-6.3 (Pyomo + Gurobi on an i7-10700), from :data:`studies.paper.PAPER`; the
+MILP's exits as a percentage of the episodes."""
+PAPER["left_R_r_milp_percent"] = 100.0 * PAPER["left_R_r_milp_percent"] / PAPER["episodes"]
 
 
 @dataclass(frozen=True)

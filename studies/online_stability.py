@@ -51,6 +51,7 @@ from studies.common import (
     check_episode_steps,
     check_study_basics,
 )
+from studies.paper import paper_values
 from studies.study import Study
 
 if TYPE_CHECKING:
@@ -59,13 +60,14 @@ if TYPE_CHECKING:
 __all__ = ["OnlineStability", "PAPER", "OnlineStabilityConfig", "main"]
 
 STUDY = "online-stability"
-PAPER = {
-    "episodes": 10_000,
-    "episodes_left_R": 0,
-    "offline_failure_percent": 7.91,
-    "retrained_failure_percent": 0.02,
-}
-"""Paper Sec. 5.5: 10,000 online episodes, none left R; run 1 offline 7.91% -> retrained 0.02%."""
+PAPER = paper_values({
+    "episodes": "online.episodes",
+    "episodes_left_R": "online.left_R",
+    "offline_failure_percent": "online.offline_failure",
+    "retrained_failure_percent": "online.retrained_failure",
+})  # fmt: skip
+"""Paper Sec. 5.5 (from :data:`studies.paper.PAPER`): the online episodes, those that left R, run
+1's failure rate offline and retrained."""
 _MODELS = ("fmu", "casadi")
 
 

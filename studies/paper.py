@@ -1,8 +1,9 @@
 """The paper's numbers, in one place: each with its unit and where the paper prints it.
 
 The report (:mod:`studies.report`) sets ours beside these; the study modules print and record the
-ones they reproduce from here (``PAPER["table2.runs"].value`` ...), so a number is typed once. A
-light module (no numpy, torch or matplotlib): importing it costs nothing.
+ones they reproduce from here (``PAPER["table2.runs"].value``, or several under the names their
+results use with :func:`paper_values`), so a number is typed once. A light module (no numpy,
+torch or matplotlib): importing it costs nothing.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["PAPER", "PaperValue"]
+__all__ = ["PAPER", "PaperValue", "paper_values"]
 
 
 @dataclass(frozen=True)
@@ -113,3 +114,13 @@ PAPER: dict[str, PaperValue] = {
     ),  # fmt: skip
 }
 """Every number of the paper the report compares with, by key (``"table2.mean"`` ...)."""
+
+
+def paper_values(names: dict[str, str]) -> dict[str, Any]:
+    """The values of :data:`PAPER` under the names a study records them with: ``{name: key}``
+    gives ``{name: PAPER[key].value}``, in the order of ``names``.
+
+    >>> paper_values({"episodes": "online.episodes", "left": "online.left_R"})
+    {'episodes': 10000, 'left': 0}
+    """
+    return {name: PAPER[key].value for name, key in names.items()}

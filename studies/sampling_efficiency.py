@@ -38,6 +38,7 @@ from plantsim.io import seal, write_csv_atomic, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
 from plantsim.set_files import load_safe_set
 from studies.common import check_episode_steps, check_study_basics, sample_std
+from studies.paper import PAPER
 from studies.study import Study
 
 __all__ = ["SamplingEfficiency", "PAPER_TABLE_3", "SamplingEfficiencyConfig", "main"]
@@ -45,13 +46,7 @@ __all__ = ["SamplingEfficiency", "PAPER_TABLE_3", "SamplingEfficiencyConfig", "m
 STUDY = "sampling-efficiency"
 MODES = ("with-cis", "without-cis")
 # Paper Table 3: failure rate (%) by training episodes, RL with CIS / without CIS.
-PAPER_TABLE_3 = {
-    10_000: (8.42, 34.30),
-    20_000: (8.30, 25.84),
-    30_000: (6.55, 19.83),
-    40_000: (5.52, 16.56),
-    50_000: (4.84, 14.58),
-}
+PAPER_TABLE_3 = PAPER["table3"].value
 
 
 @dataclass(frozen=True)

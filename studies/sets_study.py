@@ -60,11 +60,12 @@ from studies.common import (
     plant_from_args,
 )
 from studies.common import load_preset as _load_preset
+from studies.paper import PAPER
 
 __all__ = ["PRESETS", "SetsStudyConfig", "add_cli", "load_preset", "load_set", "main"]
 
-PAPER_STEADY_STATE = {"x": [0.41, 354.98], "u": [298.68]}
-"""Paper Sec. 6.5: the optimum of eq. (ss_opt)."""
+PAPER_STEADY_STATE = {k: list(v) for k, v in PAPER["steady_state"].value.items()}
+"""Paper Sec. 6.5: the optimum of eq. (ss_opt), from :data:`studies.paper.PAPER`."""
 
 
 @dataclass(frozen=True)

@@ -43,13 +43,18 @@ from studies.common import (
     check_study_basics,
 )
 from studies.online_robust import _load_rcis
+from studies.paper import paper_values
 from studies.study import Study
 
 __all__ = ["Timing", "PAPER", "TimingConfig", "main"]
 
 STUDY = "timing"
-PAPER = {"seconds_per_milp": 0.20, "seconds_per_update": 2.0, "sampling_time_seconds": 6.0}
-"""Paper Sec. 6.3 (Pyomo + Gurobi, Intel i7-10700)."""
+PAPER = paper_values({
+    "seconds_per_milp": "timing.milp",
+    "seconds_per_update": "timing.update",
+    "sampling_time_seconds": "timing.dt",
+})  # fmt: skip
+"""Paper Sec. 6.3 (Pyomo + Gurobi, Intel i7-10700), from :data:`studies.paper.PAPER`."""
 
 
 def kinds_for(plant: ResolvedPlant) -> tuple[tuple[str, str, dict[str, Any]], ...]:
