@@ -713,6 +713,9 @@ class Objectives(Study):
     config = ObjectivesConfig
     presets = "objectives"
     sweep = True
+    title = "Control objectives (Table 4, Fig. 9)"
+    set_file = "rcis"  # it trains its own agents
+    report = "studies.report.sections:OBJECTIVES"
 
     def run(self, config: ObjectivesConfig) -> Path:
         return main(config)

@@ -266,6 +266,9 @@ class OfflineTraining(Study):
     config = OfflineTrainingConfig
     presets = "offline_training"
     sweep = True
+    title = "Offline training (Table 2, Fig. 4)"
+    set_file = "cis"
+    report = "studies.report.sections:OFFLINE_TRAINING"
 
     def run(self, config: OfflineTrainingConfig) -> Path:
         return main(config)

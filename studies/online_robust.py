@@ -92,7 +92,7 @@ from studies.common import (
     load_preset,
 )
 from studies.paper import paper_values
-from studies.study import Study
+from studies.study import RunStage, Study
 
 if TYPE_CHECKING:
     from controllers.ppo import CISPPO
@@ -617,6 +617,28 @@ class OnlineRobust(Study):
     order = 4
     config = OnlineRobustConfig
     presets = "online_robust"
+    title = "Online under disturbance (Sec. 6.2)"
+    needs = ("sets", "robust-agent")  # the agent without RCIS it trains itself
+    set_file = "rcis"
+    report = "studies.report.sections:ONLINE_ROBUST"
 
     def run(self, config: OnlineRobustConfig) -> Path:
         return main(config)
+
+    @classmethod
+    def stages(cls, preset: str, root: Path, *, moved: bool) -> tuple[RunStage, ...]:
+        """The RCIS agent first (``robust-agent``: run 1 of offline-training on the RCIS,
+        under ``<root>/robust``, where :attr:`OnlineRobustConfig.agent_folder` looks), then
+        its own stage."""
+        rcis, out = str(root / "sets" / "rcis.json"), str(root / "robust")
+        argv = ("study", "offline-training", "--preset", preset, "--runs", "1",
+                "--set-file", rcis, "--out", out)  # fmt: skip
+        agent = RunStage(
+            "robust-agent",
+            argv,
+            takes_workers=True,  # offline-training runs a sweep
+            folder=root / "robust" / "offline-training" / preset,
+            study="offline-training",
+            title="RCIS-trained agent (Sec. 6.1, Fig. 8)",
+        )
+        return (agent, cls.run_stage(preset, root, moved=moved))

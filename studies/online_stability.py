@@ -382,6 +382,10 @@ class OnlineStability(Study):
     order = 3
     config = OnlineStabilityConfig
     presets = "online_stability"
+    title = "Online stability (Sec. 5.5, Figs. 5-6)"
+    needs = ("sets", "offline-training")  # its run 1 is the agent
+    set_file = "cis"
+    report = "studies.report.sections:ONLINE_STABILITY"
 
     def run(self, config: OnlineStabilityConfig) -> Path:
         return main(config)

@@ -299,6 +299,9 @@ class SamplingEfficiency(Study):
     config = SamplingEfficiencyConfig
     presets = "sampling_efficiency"
     sweep = True
+    title = "Sampling efficiency (Table 3)"
+    set_file = "cis"
+    report = "studies.report.sections:SAMPLING_EFFICIENCY"
 
     def run(self, config: SamplingEfficiencyConfig) -> Path:
         return main(config)

@@ -1,5 +1,9 @@
-"""The stages of a full run of the paper's studies: each stage's ``plantsim`` command, the stages
-whose outputs it reads, and where their results land under one results root.
+"""The stages of a full run of the studies: each stage's ``plantsim`` command, the stages whose
+outputs it reads, and where their results land under one results root.
+
+The table is derived from the study registry (:func:`studies.study.study_entries`, in its
+order): between the two fixed stages — ``sets`` first, ``report`` last — come the stages each
+study declares (:meth:`studies.study.Study.stages`). For the paper's studies:
 
 =====================  ========================================  =============================
 stage                  command                                   needs
@@ -25,50 +29,52 @@ objectives             ``plantsim study objectives --preset P``  sets (``rcis.js
 report                 ``plantsim report --preset P``            every stage above
 =====================  ========================================  =============================
 
+A study added to the registry (a module of ``studies/``, an entry point, ``register_study``) is
+a stage of its own, after those, unless its ``stages`` returns none.
+
 The results layout under a root ``R`` (default ``results``): the sets in ``R/sets``, each study in
 ``R/<study>/<preset>``, the RCIS agent in ``R/robust/offline-training/<preset>``, the report in
 :func:`report_dir` ``R/report/<preset>``. :mod:`studies.run_all` runs these stages and
-:mod:`studies.report` names their commands for the studies that have not run; this module
-imports neither.
+:mod:`studies.report` reads their results and names their commands for the studies that have
+not run; this module imports neither. :data:`STAGE_NAMES` and :data:`STAGE_NEEDS` are read from
+the registry when they are used, so a study registered later is in them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from studies.common import check_preset
+from studies.study import RunStage, study_entries
 
-__all__ = ["DEFAULT_RESULTS", "STAGE_NAMES", "STAGE_NEEDS", "report_dir", "stage_commands"]
+__all__ = [
+    "DEFAULT_RESULTS",
+    "STAGE_NAMES",
+    "STAGE_NEEDS",
+    "report_dir",
+    "stage_commands",
+    "stage_table",
+    "study_stages",
+]
 
 DEFAULT_RESULTS = "results"
 """The results root of every command when none is given."""
 
-STAGE_NAMES = (
-    "sets",
-    "offline-training",
-    "sampling-efficiency",
-    "online-stability",
-    "robust-agent",
-    "online-robust",
-    "timing",
-    "objectives",
-    "report",
-)
-"""The stages, in the order ``plantsim run-all --jobs 1`` runs them."""
+STAGE_NAMES: tuple[str, ...]
+"""The stages, in the order ``plantsim run-all --jobs 1`` runs them (of the registry now)."""
+STAGE_NEEDS: Mapping[str, tuple[str, ...]]
+"""The stages whose outputs each stage reads (of the registry now; see the module's table)."""
 
-STAGE_NEEDS: Mapping[str, tuple[str, ...]] = {
-    "sets": (),
-    "offline-training": ("sets",),
-    "sampling-efficiency": ("sets",),
-    "online-stability": ("sets", "offline-training"),
-    "robust-agent": ("sets",),
-    "online-robust": ("sets", "robust-agent"),
-    "timing": ("sets",),
-    "objectives": ("sets",),
-    "report": STAGE_NAMES[:-1],
-}
-"""The stages whose outputs each stage reads (see the module's table)."""
+
+def __getattr__(name: str) -> Any:
+    """:data:`STAGE_NAMES` and :data:`STAGE_NEEDS`, from the registry as it is now."""
+    if name == "STAGE_NAMES":
+        return tuple(s.name for s in stage_table("quick"))
+    if name == "STAGE_NEEDS":
+        return {s.name: s.needs for s in stage_table("quick")}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def report_dir(results: str | Path, preset: str) -> Path:
@@ -77,45 +83,61 @@ def report_dir(results: str | Path, preset: str) -> Path:
     return Path(results) / "report" / preset
 
 
-def stage_commands(
-    preset: str, results: str | Path = DEFAULT_RESULTS, *, sets_preset: str = "default"
-) -> dict[str, list[str]]:
-    """The ``plantsim`` arguments of every stage (without the leading ``plantsim``), in order.
+def study_stages(preset: str, results: str | Path = DEFAULT_RESULTS) -> tuple[RunStage, ...]:
+    """Every registered study's stages (:meth:`studies.study.Study.stages`), in the registry's
+    order; imports each study's module (they are light).
 
-    With ``results == "results"`` these are exactly the commands of ``make demo`` (for
+    Raises:
+        ConfigError: two stages have the same name, or one is called ``sets`` or ``report``.
+    """
+    from plantsim.errors import ConfigError
+
+    check_preset(preset)
+    root = Path(results)
+    moved = root != Path(DEFAULT_RESULTS)
+    out: list[RunStage] = []
+    seen = {"sets": "run-all", "report": "run-all"}
+    for entry in study_entries().values():
+        for stage in entry.load().stages(preset, root, moved=moved):
+            if stage.name in seen:
+                raise ConfigError(
+                    f"study {entry.name!r} declares the stage {stage.name!r}, which "
+                    f"{seen[stage.name]} has already; a stage name is used once"
+                )
+            seen[stage.name] = f"study {entry.name!r}"
+            out.append(stage)
+    return tuple(out)
+
+
+def stage_table(
+    preset: str, results: str | Path = DEFAULT_RESULTS, *, sets_preset: str = "default"
+) -> tuple[RunStage, ...]:
+    """Every stage of ``plantsim run-all``, in order: ``sets``, the studies' stages
+    (:func:`study_stages`), ``report`` (which needs every other stage).
+
+    With ``results == "results"`` the commands are exactly those of ``make demo`` (for
     ``preset="quick"``); another root adds ``--out`` and ``--set-file`` so that every stage reads
     and writes below it.
     """
     check_preset(preset)
     check_preset(sets_preset)
+    studies = study_stages(preset, results)
     root = Path(results)
     moved = root != Path(DEFAULT_RESULTS)
-    cis, rcis = str(root / "sets" / "cis.json"), str(root / "sets" / "rcis.json")
-
-    def study(name: str, set_file: str | None = None, out: Path = root) -> list[str]:
-        argv = ["study", name, "--preset", preset]
-        if moved and set_file is not None:
-            argv += ["--set-file", set_file]
-        if moved or out != root:
-            argv += ["--out", str(out)]
-        return argv
-
     sets = ["sets", "compute", "--robust"]
     if sets_preset != "default":
         sets += ["--preset", sets_preset]
     if moved:
         sets += ["--out", str(root / "sets")]
-    robust_agent = ["study", "offline-training", "--preset", preset, "--runs", "1"]
-    robust_agent += ["--set-file", rcis, "--out", str(root / "robust")]
     report = ["report", "--preset", preset] + (["--out", str(root)] if moved else [])
-    return {
-        "sets": sets,
-        "offline-training": study("offline-training", cis),
-        "sampling-efficiency": study("sampling-efficiency", cis),
-        "online-stability": study("online-stability", cis),
-        "robust-agent": robust_agent,
-        "online-robust": study("online-robust", rcis),
-        "timing": study("timing", rcis),
-        "objectives": study("objectives", rcis),
-        "report": report,
-    }
+    first = RunStage("sets", tuple(sets), needs=(), folder=root / "sets")
+    last = RunStage("report", tuple(report), needs=("sets", *(s.name for s in studies)))
+    return (first, *studies, last)
+
+
+def stage_commands(
+    preset: str, results: str | Path = DEFAULT_RESULTS, *, sets_preset: str = "default"
+) -> dict[str, list[str]]:
+    """The ``plantsim`` arguments of every stage of :func:`stage_table` (without the leading
+    ``plantsim``), by name, in order."""
+    return {s.name: list(s.argv) for s in stage_table(preset, results, sets_preset=sets_preset)}

@@ -26,6 +26,17 @@ module-level string constants). Others: the
 :func:`register_study` (from Python, before :func:`studies.cli.main`). A study module is
 imported only when its command runs; keep its top-level imports light (heavy libraries inside
 ``run``), so that ``--help`` and config errors answer at once.
+
+**Its stages of** ``plantsim run-all`` **and its part of the report.** A study is also one stage
+of ``plantsim run-all`` (:meth:`Study.stages`): by default ``plantsim study <name> --preset P``
+(with ``--out R`` and, if :attr:`Study.set_file` names one, ``--set-file R/sets/<set>.json``
+when the results root ``R`` is not ``results``), after the stages of :attr:`Study.needs`,
+alone when :attr:`Study.exclusive`, with ``--workers K`` when it runs a sweep; a study that
+needs another stage first (online-robust: its RCIS agent) returns it from ``stages`` too.
+:attr:`Study.title` heads its results in the report and :attr:`Study.report` names its
+section there (``"module:NAME"``, a :class:`studies.report.sections.Section`; without one the
+report shows its results file and config). These are plain class attributes, read by importing
+the study's module (light, as above).
 """
 
 from __future__ import annotations
@@ -45,6 +56,7 @@ from plantsim.errors import ConfigError
 
 __all__ = [
     "ENTRY_POINT_GROUP",
+    "RunStage",
     "Study",
     "StudyEntry",
     "get_study",
@@ -54,6 +66,31 @@ __all__ = [
 
 ENTRY_POINT_GROUP = "plantsim.studies"
 """The entry-point group an installed package lists its studies in (``name = "module:Class"``)."""
+
+
+@dataclass(frozen=True)
+class RunStage:
+    """One stage of ``plantsim run-all``: its ``plantsim`` command and how it is scheduled.
+
+    Attributes:
+        name: the stage's name (its log, its line, what other stages name in ``needs``).
+        argv: its ``plantsim`` arguments (without the leading ``plantsim``).
+        needs: the stages whose outputs it reads (each one listed before it).
+        exclusive: it runs with no other stage beside it (it measures wall times).
+        takes_workers: its command takes ``--workers K`` (the process count of its sweep).
+        folder: where its results file lands (``None``: a stage that is not a study's).
+        study: the study whose command it runs (the ``study`` field of its results).
+        title: the heading of its results in the report.
+    """
+
+    name: str
+    argv: tuple[str, ...]
+    needs: tuple[str, ...] = ("sets",)
+    exclusive: bool = False
+    takes_workers: bool = False
+    folder: Path | None = None
+    study: str | None = None
+    title: str = ""
 
 
 class Study:
@@ -80,6 +117,21 @@ class Study:
     """Where ``plantsim study --help`` lists it (the paper's studies 1-6, then by name)."""
     flag_help: ClassVar[Mapping[str, str]] = {}
     """Text appended to a top-level setting's help (e.g. which default a plant moves)."""
+    title: ClassVar[str | None] = None
+    """The heading of its results in the report (default: :attr:`name`)."""
+    needs: ClassVar[tuple[str, ...]] = ("sets",)
+    """The ``plantsim run-all`` stages its stage reads the outputs of (``sets``: the invariant
+    sets, always the first stage)."""
+    exclusive: ClassVar[bool] = False
+    """Whether ``plantsim run-all`` runs its stage with no other stage beside it (a study that
+    measures wall times)."""
+    set_file: ClassVar[str | None] = None
+    """The set file its config's ``set_file`` reads (``"cis"`` or ``"rcis"``): ``plantsim
+    run-all`` passes ``--set-file <root>/sets/<set_file>.json`` when the results root moves."""
+    report: ClassVar[str | None] = None
+    """Its section of ``plantsim report``: ``"module:NAME"`` of a
+    :class:`studies.report.sections.Section` (``None``: the generic section, its results file
+    and config)."""
 
     def run(self, config: Any) -> Path:
         """Run the study on ``config``; returns its results folder."""
@@ -90,6 +142,35 @@ class Study:
     def folder(cls, config: Any) -> Path:
         """Where a run of ``config`` writes: ``<config.out>/<name>/<config.preset>``."""
         return Path(config.out) / cls.name / config.preset
+
+    @classmethod
+    def stages(cls, preset: str, root: Path, *, moved: bool) -> tuple[RunStage, ...]:
+        """Its stages of ``plantsim run-all --preset <preset>`` under the results root ``root``
+        (``moved``: ``root`` is not the default ``results``, so the commands name it), in the
+        order they run: by default the one stage :meth:`run_stage`. A study that needs a stage
+        of its own first returns it before its own; one that is no stage returns none."""
+        return (cls.run_stage(preset, root, moved=moved),)
+
+    @classmethod
+    def run_stage(cls, preset: str, root: Path, *, moved: bool) -> RunStage:
+        """The stage ``plantsim study <name> --preset <preset>``, with ``--set-file`` (if
+        :attr:`set_file`) and ``--out`` naming ``root`` when ``moved``; it needs :attr:`needs`,
+        runs alone if :attr:`exclusive` and takes ``--workers`` if it runs a sweep."""
+        argv = ["study", cls.name, "--preset", preset]
+        if moved and cls.set_file is not None:
+            argv += ["--set-file", str(root / "sets" / f"{cls.set_file}.json")]
+        if moved:
+            argv += ["--out", str(root)]
+        return RunStage(
+            cls.name,
+            tuple(argv),
+            needs=tuple(cls.needs),
+            exclusive=cls.exclusive,
+            takes_workers=cls.sweep,
+            folder=root / cls.name / preset,
+            study=cls.name,
+            title=cls.title or cls.name,
+        )
 
     @classmethod
     def preset_source(cls) -> Path | Mapping[str, Mapping[str, Any]]:

@@ -280,6 +280,10 @@ class Timing(Study):
     order = 5
     config = TimingConfig
     presets = "timing"
+    title = "Time usage (Sec. 6.3)"
+    exclusive = True  # it measures wall times: no stage beside it
+    set_file = "rcis"
+    report = "studies.report.sections:TIMING"
 
     def run(self, config: TimingConfig) -> Path:
         return main(config)

@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -21,7 +22,6 @@ import pytest
 from plantsim.config import ConfigError, to_dict
 from plantsim.errors import PlantsimError
 from studies import cli
-from studies import run_all as ra
 from studies.run_all import (
     InProcessRunner,
     Stage,
@@ -30,8 +30,11 @@ from studies.run_all import (
     build_stages,
     check_jobs,
     run_all,
+    runners,
 )
+from studies.run_all import command as ra
 from studies.stages import STAGE_NAMES, STAGE_NEEDS
+from studies.study import Study
 
 
 class Recorder:
@@ -128,6 +131,52 @@ def test_the_built_in_stages_carry_the_dependency_graph(tmp_path: Path) -> None:
         else:
             with pytest.raises(SystemExit):
                 parser.parse_args(argv)
+
+
+@dataclass(frozen=True)
+class _CountConfig:
+    preset: str = "quick"
+    """Preset name."""
+    steps: int = 2
+    """How far to count."""
+    out: str = "results"
+    """Results root."""
+
+
+class _Count(Study):
+    """A plugin study (registered in the test that uses it)."""
+
+    name = "count-stage"
+    help = "count to a number"
+    config = _CountConfig
+    presets = {"quick": {}, "default": {}, "paper": {}}
+    needs = ("sets", "offline-training")
+
+    def run(self, config: _CountConfig) -> Path:
+        return self.folder(config)
+
+
+def test_a_registered_study_is_a_stage_of_its_own(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from studies import stages, study
+
+    monkeypatch.setattr(study, "_REGISTERED", dict(study._REGISTERED))
+    built_in = stages.STAGE_NAMES
+    assert "count-stage" not in built_in
+    study.register_study(_Count)
+    assert stages.STAGE_NAMES == (*built_in[:-1], "count-stage", "report")
+    assert stages.STAGE_NEEDS["count-stage"] == ("sets", "offline-training")
+    assert "count-stage" in stages.STAGE_NEEDS["report"]
+    assert stages.stage_commands("quick")["count-stage"] == ["study", "count-stage", "--preset",
+                                                             "quick"]  # fmt: skip
+    built = {s.name: s for s in build_stages("quick", tmp_path)}
+    count = built["count-stage"]
+    assert count.argv == ("study", "count-stage", "--preset", "quick", "--out", str(tmp_path))
+    assert count.needs == ("sets", "offline-training")
+    assert not count.exclusive and not count.takes_workers
+    assert count.finished() is None  # nothing written yet
+    assert cli.build_parser().parse_args(list(count.argv)).study == "count-stage"
 
 
 def test_stages_never_start_before_the_stages_they_need() -> None:
@@ -393,7 +442,7 @@ def test_a_stage_process_ends_when_run_all_goes_away() -> None:
     # and each stage process is told which process to watch
     env = subprocess.run(
         [sys.executable, "-c", "import os; print(os.environ['PLANTSIM_RUN_ALL_PARENT'])"],
-        env={**os.environ, ra._PARENT_ENV: str(os.getpid())},
+        env={**os.environ, runners._PARENT_ENV: str(os.getpid())},
         capture_output=True,
         text=True,
     )
