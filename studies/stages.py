@@ -56,6 +56,7 @@ __all__ = [
     "report_dir",
     "stage_commands",
     "stage_table",
+    "stages_by_study",
     "study_stages",
 ]
 
@@ -83,9 +84,11 @@ def report_dir(results: str | Path, preset: str) -> Path:
     return Path(results) / "report" / preset
 
 
-def study_stages(preset: str, results: str | Path = DEFAULT_RESULTS) -> tuple[RunStage, ...]:
-    """Every registered study's stages (:meth:`studies.study.Study.stages`), in the registry's
-    order; imports each study's module (they are light).
+def stages_by_study(
+    preset: str, results: str | Path = DEFAULT_RESULTS
+) -> dict[str, tuple[RunStage, ...]]:
+    """Every registered study's stages (:meth:`studies.study.Study.stages`), by study name, in
+    the registry's order; imports each study's module (they are light).
 
     Raises:
         ConfigError: two stages have the same name, or one is called ``sets`` or ``report``.
@@ -95,18 +98,24 @@ def study_stages(preset: str, results: str | Path = DEFAULT_RESULTS) -> tuple[Ru
     check_preset(preset)
     root = Path(results)
     moved = root != Path(DEFAULT_RESULTS)
-    out: list[RunStage] = []
+    out: dict[str, tuple[RunStage, ...]] = {}
     seen = {"sets": "run-all", "report": "run-all"}
     for entry in study_entries().values():
-        for stage in entry.load().stages(preset, root, moved=moved):
+        stages = tuple(entry.load().stages(preset, root, moved=moved))
+        for stage in stages:
             if stage.name in seen:
                 raise ConfigError(
                     f"study {entry.name!r} declares the stage {stage.name!r}, which "
                     f"{seen[stage.name]} has already; a stage name is used once"
                 )
             seen[stage.name] = f"study {entry.name!r}"
-            out.append(stage)
-    return tuple(out)
+        out[entry.name] = stages
+    return out
+
+
+def study_stages(preset: str, results: str | Path = DEFAULT_RESULTS) -> tuple[RunStage, ...]:
+    """The stages of :func:`stages_by_study`, one after another."""
+    return tuple(s for stages in stages_by_study(preset, results).values() for s in stages)
 
 
 def stage_table(

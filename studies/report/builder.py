@@ -1,5 +1,7 @@
 """Building the report: every section from the loaded results, in the report's order, with the
-text that introduces them.
+text that introduces them; each study's part is the section its registry entry names
+(:attr:`studies.study.Study.report`, in the registry's order), the generic part for a study
+that names none.
 """
 
 from __future__ import annotations
@@ -8,12 +10,12 @@ from pathlib import Path
 
 from studies.common import check_preset
 from studies.paper import PAPER
-from studies.report import summary, tables
 from studies.report.context import Context
 from studies.report.document import Block, Bullets, Heading, Para, Report, Table
 from studies.report.figures import figure_blocks
-from studies.report.loading import load_results
+from studies.report.loading import Loaded, load_results
 from studies.report.provenance import provenance
+from studies.report.sections import SETS, Section, generic_blocks, section_of
 from studies.report.verdicts import RULES
 
 __all__ = ["build_report"]
@@ -25,23 +27,16 @@ def build_report(results: str | Path, preset: str) -> Report:
     root = Path(results)
     loaded = load_results(root, preset)
     b = Context(root, preset, loaded)
-    summary.rows_offline(b)
-    summary.rows_sampling(b)
-    summary.rows_online(b)
-    summary.rows_robust(b)
-    summary.rows_timing(b)
-    summary.rows_objectives(b)
-    summary.rows_steady_state(b)
-    paper_tables = {
-        "Table 2 — offline training": tables.table2(b),
-        "Table 3 — sampling efficiency": tables.table3(b),
-        "Sec. 5.5 — online stability counts": tables.table_online(b),
-        "Sec. 6.1–6.2 — online under disturbance (robust counts)": tables.table_robust(b),
-        "Sec. 6.3 — time usage": tables.table_timing(b),
-        "Table 4 — control objectives": tables.table4(b),
-    }
-    figures = figure_blocks(b)
-    sources = provenance(b)  # may add problems (changed set files)
+    parts = _parts(loaded)
+    sections = [sec for sec, _ in parts if sec is not None]
+    for sec in (*sections, SETS):
+        if sec.rows is not None:
+            sec.rows(b)
+    paper_tables = {title: blocks(b) for sec in sections for title, blocks in sec.tables}
+    generic = [key for sec, keys in parts if sec is None for key in keys]
+    figures = figure_blocks(b, [f for sec in sections for f in sec.figures])
+    digests = [row for sec in sections if sec.digests is not None for row in sec.digests(b)]
+    sources = provenance(b, digests)  # may add problems (changed set files)
     missing = {k: b.commands[k] for k, lo in loaded.items() if not lo.ok}
     rep = Report(preset, root, [], b.rows, b.problems, missing)
     counts = rep.verdict_counts()
@@ -105,6 +100,12 @@ def build_report(results: str | Path, preset: str) -> Report:
     for title, tbl in paper_tables.items():
         blocks.append(Heading(3, title))
         blocks.extend(tbl)
+    if generic:
+        blocks.append(Heading(2, "Other studies"))
+        blocks.append(Para("The registered studies beyond the paper's: their results files."))
+        for key in generic:
+            blocks.append(Heading(3, loaded[key].source.title))
+            blocks.extend(generic_blocks(b, key))
     blocks.append(Heading(2, "Figures"))
     blocks.append(Para(
         "Figure numbers follow the paper's LaTeX source (1 flow diagram, 2 gridworld, 3 CIS, 4 "
@@ -121,3 +122,13 @@ def build_report(results: str | Path, preset: str) -> Report:
     blocks.extend(sources)
     rep.blocks = blocks
     return rep
+
+
+def _parts(loaded: dict[str, Loaded]) -> list[tuple[Section | None, list[str]]]:
+    """Each registered study's section (``None``: it names none) and the keys of its stages'
+    results, in the registry's order."""
+    by_owner: dict[str, tuple[str | None, list[str]]] = {}
+    for key, lo in loaded.items():
+        if lo.source.owner is not None:
+            by_owner.setdefault(lo.source.owner, (lo.source.section, []))[1].append(key)
+    return [(section_of(ref) if ref else None, keys) for ref, keys in by_owner.values()]

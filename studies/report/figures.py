@@ -1,15 +1,17 @@
 """The paper's figures and ours beside them: which PNG of which study stands for which paper
-figure (numbered as in the paper's LaTeX source), and the figures beyond the paper's.
+figure (numbered as in the paper's LaTeX source); the figures beyond the paper's are the studies'
+own (:attr:`studies.report.sections.Section.figures`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from studies.report.context import Context
 from studies.report.document import Block, Figure, Heading, Para
 
-__all__ = ["EXTRA_FIGURES", "FIGURES", "PaperFigure", "figure_blocks"]
+__all__ = ["FIGURES", "PaperFigure", "figure_blocks"]
 
 
 @dataclass(frozen=True)
@@ -20,7 +22,7 @@ class PaperFigure:
     label: str
     caption: str
     study: str
-    """Key of the study that draws ours (see :data:`studies.report.loading.STUDIES`)."""
+    """Key of the stage that draws ours (see :func:`studies.report.loading.study_sources`)."""
     file: str
     """File name in that study's folder."""
     ours: str
@@ -57,29 +59,11 @@ FIGURES: tuple[PaperFigure, ...] = (
 )  # fmt: skip
 """The paper's result figures (numbers as in its LaTeX source) and ours."""
 
-EXTRA_FIGURES: tuple[tuple[str, str, str], ...] = (
-    ("sampling-efficiency", "failure_vs_episodes.png",
-     "Paper Table 3 as a figure (the paper has none): failure rate vs training episodes, with and "
-     "without CIS, every run and the paper's values."),
-    ("online-robust", "exits.png",
-     "Sec. 6.2 (no paper figure): episodes that left R_r per check and disturbance."),
-    ("online-robust", "state_trajectories.png",
-     "Sec. 6.2 (no paper figure): state trajectories under each check."),
-    ("online-robust", "input_trajectories.png",
-     "Sec. 6.2 (no paper figure): input trajectories under each check."),
-    ("timing", "timing.png",
-     "Sec. 6.3 (no paper figure): cost of one check and one update per check kind, against the "
-     "paper's MILP times and the 6 s sampling time."),
-    ("objectives", "le_per_episode.png",
-     "Table 4 per episode (no paper figure): L_e of every controller in each paired episode."),
-    ("objectives", "inputs.png", "Sec. 6.4 (no paper figure): inputs of the Fig. 9 episodes."),
-)  # fmt: skip
-"""Figures beyond the paper's, shown after them."""
 
-
-def figure_blocks(ctx: Context) -> list[Block]:
+def figure_blocks(ctx: Context, extra: Sequence[tuple[str, str, str]] = ()) -> list[Block]:
     """Each paper figure with ours (or where ours is missing, the command that draws it), then
-    the figures beyond the paper's that exist."""
+    those of ``extra`` (``(stage, file, caption)``: the studies' figures beyond the paper's) that
+    exist."""
     out: list[Block] = []
     for f in FIGURES:
         lo = ctx.L[f.study]
@@ -95,7 +79,7 @@ def figure_blocks(ctx: Context) -> list[Block]:
             continue
         out.append(Figure(path, cap))
     out.append(Heading(3, "Figures beyond the paper's"))
-    for study, name, cap in EXTRA_FIGURES:
+    for study, name, cap in extra:
         path = ctx.L[study].folder / name
         if path.is_file():
             out.append(Figure(path, cap))

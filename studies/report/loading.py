@@ -1,56 +1,65 @@
 """Where each study writes its results file, and reading those files: sealed, or "corrupt".
 
-:data:`STUDIES` names every study the report reads (its folder under the results root for a
-preset, its file and the ``study`` field expected in it); :func:`load_results` reads them all and
-never raises for a bad file: a missing one is ``missing``, an unreadable, edited or unsealed one
-``corrupt`` with the reason. :func:`file_sha256` hashes a file named in the results (set files,
-the FMU) to check it against the hash recorded.
+:func:`study_sources` names every results file the report reads — the sets' summary, then each
+stage of the registered studies (:func:`studies.stages.stages_by_study`: its folder under the
+results root for a preset, its file, the ``study`` field expected in it, the study that declares
+it and that study's report section); :func:`load_results` reads them all and never raises for a
+bad file: a missing one is ``missing``, an unreadable, edited or unsealed one ``corrupt`` with
+the reason. :func:`file_sha256` hashes a file named in the results (set files, the FMU) to check
+it against the hash recorded.
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from plantsim.io import CorruptFileError, check_sealed, read_json
 
-__all__ = ["STUDIES", "STUDIES_BY_KEY", "Loaded", "StudySource", "file_sha256", "load_results"]
+__all__ = ["SETS_TITLE", "Loaded", "StudySource", "file_sha256", "load_results", "study_sources"]
+
+SETS_TITLE = "Invariant sets (CIS, RCIS)"
+"""The title of the sets' results (``<root>/sets/summary.json``, the first stage's)."""
 
 
 @dataclass(frozen=True)
 class StudySource:
-    """One study's results file: its key, its title in the report, its folder under the results
-    root for a preset, its file name and the ``study`` field expected in it."""
+    """One results file: its key (the stage that writes it), its title in the report, its folder
+    under the results root for a preset, its file name, the ``study`` field expected in it, the
+    study that declares the stage and that study's report section."""
 
     key: str
     title: str
-    folder: Callable[[Path, str], Path]
+    folder: Path
     results_name: str = "results.json"
     study_name: str | None = None
     """The ``study`` field expected in the file (``None``: not checked)."""
+    owner: str | None = None
+    """The registered study whose :meth:`~studies.study.Study.stages` declares the stage
+    (``None``: the sets)."""
+    section: str | None = None
+    """The owner's :attr:`~studies.study.Study.report` (``"module:NAME"``; ``None``: none)."""
 
 
-STUDIES: tuple[StudySource, ...] = (
-    StudySource("sets", "Invariant sets (CIS, RCIS)", lambda r, p: r / "sets", "summary.json"),
-    StudySource("offline-training", "Offline training (Table 2, Fig. 4)",
-                lambda r, p: r / "offline-training" / p, study_name="offline-training"),
-    StudySource("sampling-efficiency", "Sampling efficiency (Table 3)",
-                lambda r, p: r / "sampling-efficiency" / p, study_name="sampling-efficiency"),
-    StudySource("online-stability", "Online stability (Sec. 5.5, Figs. 5-6)",
-                lambda r, p: r / "online-stability" / p, study_name="online-stability"),
-    StudySource("robust-agent", "RCIS-trained agent (Sec. 6.1, Fig. 8)",
-                lambda r, p: r / "robust" / "offline-training" / p, study_name="offline-training"),
-    StudySource("online-robust", "Online under disturbance (Sec. 6.2)",
-                lambda r, p: r / "online-robust" / p, study_name="online-robust"),
-    StudySource("timing", "Time usage (Sec. 6.3)", lambda r, p: r / "timing" / p,
-                study_name="timing"),
-    StudySource("objectives", "Control objectives (Table 4, Fig. 9)",
-                lambda r, p: r / "objectives" / p, study_name="objectives"),
-)  # fmt: skip
-STUDIES_BY_KEY = {s.key: s for s in STUDIES}
+def study_sources(results: str | Path, preset: str) -> tuple[StudySource, ...]:
+    """Every results file of ``preset`` under ``results``: the sets', then each registered
+    study's stages in the registry's order."""
+    from studies.stages import stages_by_study
+    from studies.study import get_study
+
+    root = Path(results)
+    out = [StudySource("sets", SETS_TITLE, root / "sets", "summary.json")]
+    for owner, stages in stages_by_study(preset, root).items():
+        section = get_study(owner).report
+        for st in stages:
+            if st.folder is None:
+                continue
+            out.append(StudySource(st.name, st.title or st.name, st.folder,
+                                   study_name=st.study, owner=owner,
+                                   section=section))  # fmt: skip
+    return tuple(out)
 
 
 @dataclass
@@ -76,8 +85,8 @@ def load_results(results: str | Path, preset: str) -> dict[str, Loaded]:
     """Every study's results file under ``results`` for ``preset``; never raises for a bad file."""
     root = Path(results)
     out: dict[str, Loaded] = {}
-    for s in STUDIES:
-        path = s.folder(root, preset) / s.results_name
+    for s in study_sources(root, preset):
+        path = s.folder / s.results_name
         if not path.exists():
             out[s.key] = Loaded(s, path, "missing")
             continue

@@ -6,6 +6,7 @@ A recorded hash that differs from the file now is added to the report's problems
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,11 +16,17 @@ from studies.report.document import Block, Code, Para, Table
 from studies.report.fields import NOT_RECORDED, NR, dig, fmt_digest, fmt_fraction, fmt_named
 from studies.report.loading import file_sha256
 
-__all__ = ["provenance"]
+__all__ = [
+    "digests_objectives",
+    "digests_online_robust",
+    "digests_online_stability",
+    "provenance",
+]
 
 
-def provenance(ctx: Context) -> list[Block]:
-    """The provenance section: plant, FMU, parameters, sets, each study's inputs and config."""
+def provenance(ctx: Context, digests: Sequence[Sequence[str]] = ()) -> list[Block]:
+    """The provenance section: plant, FMU, parameters, sets, each study's inputs and config,
+    then the ``digests`` rows (study, what, value) the studies' sections give."""
     from plantsim.cstr import CSTR_SPEC
 
     blocks: list[Block] = []
@@ -92,9 +99,9 @@ def provenance(ctx: Context) -> list[Block]:
             if cfg is not None:
                 blocks.append(Code(json.dumps(cfg, indent=1), f"config of the sets "
                                    f"({ctx.root / 'sets' / 'config.json'})"))  # fmt: skip
-    extra = _digests(ctx)
-    if extra:
-        blocks.append(Table(["study", "what", "value"], extra, "Agent and policy digests."))
+    if digests:
+        rows = [list(r) for r in digests]
+        blocks.append(Table(["study", "what", "value"], rows, "Agent and policy digests."))
     return blocks
 
 
@@ -191,16 +198,25 @@ def _fmu(ctx: Context) -> list[Block]:
     return blocks
 
 
-def _digests(ctx: Context) -> list[list[str]]:
-    """The agent and policy digests the online and objectives studies record."""
-    rows = []
+def digests_online_stability(ctx: Context) -> list[list[str]]:
+    """The agent digests the online-stability study records (offline and retrained)."""
     d = ctx.data("online-stability")
-    for k in ("agent", "agent_digest_offline", "agent_digest_retrained"):
-        if d is not None and dig(d, k):
-            rows.append([ctx.L["online-stability"].source.title, k, f"`{dig(d, k)}`"])
+    title = ctx.L["online-stability"].source.title
+    keys = ("agent", "agent_digest_offline", "agent_digest_retrained")
+    return [[title, k, f"`{dig(d, k)}`"] for k in keys if d is not None and dig(d, k)]
+
+
+def digests_online_robust(ctx: Context) -> list[list[str]]:
+    """The agent the online-robust study records."""
     d = ctx.data("online-robust")
-    if d is not None and dig(d, "agent"):
-        rows.append([ctx.L["online-robust"].source.title, "agent", f"`{dig(d, 'agent')}`"])
+    if d is None or not dig(d, "agent"):
+        return []
+    return [[ctx.L["online-robust"].source.title, "agent", f"`{dig(d, 'agent')}`"]]
+
+
+def digests_objectives(ctx: Context) -> list[list[str]]:
+    """The policy digest of each agent the objectives study trains."""
+    rows = []
     ctrl = dig(ctx.data("objectives"), "controllers")
     for name, c in ctrl.items() if isinstance(ctrl, dict) else []:
         pd = dig(c, "training", "policy_digest")

@@ -10,6 +10,7 @@ import html
 import json
 import struct
 import zlib
+from dataclasses import dataclass
 from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
@@ -19,9 +20,10 @@ import pytest
 from plantsim.io import seal
 from studies import report as rp
 from studies.paper import PAPER
-from studies.report import document, fields, figures, loading, render, verdicts
+from studies.report import document, fields, loading, render, sections, verdicts
 from studies.run_all import Stage, build_stages, run_all
 from studies.stages import STAGE_NAMES, stage_commands
+from studies.study import Study
 
 
 # -- a synthetic results tree ---------------------------------------------------------------------
@@ -233,8 +235,10 @@ def test_html_is_self_contained_and_well_formed(tmp_path: Path) -> None:
     assert "<style>" in page
     # every figure is embedded (Fig. 7 shares Fig. 3's PNG) plus the extra ones that exist
     n_paper = len({(f.study, f.file) for f in rp.FIGURES})
-    n_extra = sum((loading.STUDIES_BY_KEY[s].folder(root, "quick") / n).is_file()
-                  for s, n, _ in figures.EXTRA_FIGURES)  # fmt: skip
+    folders = {s.key: s.folder for s in loading.study_sources(root, "quick")}
+    extra = [f for sec in (sections.SAMPLING_EFFICIENCY, sections.ONLINE_ROBUST, sections.TIMING,
+                           sections.OBJECTIVES) for f in sec.figures]  # fmt: skip
+    n_extra = sum((folders[s] / n).is_file() for s, n, _ in extra)
     assert len(chk.images) == n_paper + n_extra
     assert all(src.startswith("data:image/png;base64,iVBORw0KGgo") for src in chk.images)
     # the Markdown links the same PNGs by relative path
@@ -490,6 +494,54 @@ def test_a_stage_is_finished_when_its_results_record_the_same_config(tmp_path: P
     path.write_text("{", encoding="utf-8")
     assert stage.finished() is None  # corrupt: run it
     assert stages["sets"].finished() is None and stages["report"].finished() is None
+
+
+@dataclass(frozen=True)
+class _TallyConfig:
+    preset: str = "quick"
+    """Preset name."""
+    out: str = "results"
+    """Results root."""
+
+
+class _Tally(Study):
+    """A plugin study without a report section (registered in the test that uses it)."""
+
+    name = "tally"
+    help = "a study beyond the paper's"
+    title = "Tally (beyond the paper)"
+    config = _TallyConfig
+    presets = {"quick": {}, "default": {}, "paper": {}}
+
+    def run(self, config: _TallyConfig) -> Path:
+        return self.folder(config)
+
+
+def test_a_registered_study_without_a_section_gets_the_generic_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from studies import study
+
+    root = _tree(tmp_path / "results")
+    plain = rp.build_report(root, "quick")
+    monkeypatch.setattr(study, "_REGISTERED", dict(study._REGISTERED))
+    study.register_study(_Tally)
+    rep = rp.build_report(root, "quick")
+    assert rep.missing["tally"] == f"plantsim study tally --preset quick --out {root}"
+    md = render.render_markdown(rep.blocks, tmp_path)
+    assert "## Other studies" in md and "### Tally (beyond the paper)" in md
+    assert "not written yet — run `plantsim study tally --preset quick" in md
+    assert [r.quantity for r in rep.rows] == [r.quantity for r in plain.rows]  # no rows of its own
+    _write(root / "tally" / "quick" / "results.json", {"study": "tally", "config": {"steps": 3}})
+    rep = rp.build_report(root, "quick")
+    md = render.render_markdown(rep.blocks, tmp_path)
+    assert "tally" not in rep.missing and "sealed (its content hash matches)" in md
+    assert '"steps": 3' in md
+    (root / "tally" / "quick" / "results.json").write_text('{"study": "tally"}', "utf-8")
+    rep = rp.build_report(root, "quick")  # not sealed: named, treated as not run
+    md = render.render_markdown(rep.blocks, tmp_path)
+    assert "tally" in rep.missing and any("results.json" in p for p in rep.problems)
+    assert "could not be read" in md
 
 
 def test_report_says_what_the_files_say(tmp_path: Path) -> None:
