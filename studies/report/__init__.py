@@ -36,9 +36,13 @@ formatting it), :mod:`~studies.report.verdicts` (the rules), :mod:`~studies.repo
 (blocks and the built report), :mod:`~studies.report.render` (Markdown and HTML),
 :mod:`~studies.report.context` (what the sections share), the sections
 (:mod:`~studies.report.summary`, :mod:`~studies.report.tables`, :mod:`~studies.report.figures`,
-:mod:`~studies.report.provenance`), :mod:`~studies.report.builder` (their order and text) and
-:mod:`~studies.report.command` (writing the files, the command line). Importing it is light: no
-torch, SB3, CasADi or Pyomo.
+:mod:`~studies.report.provenance`), :mod:`~studies.report.sections` (each study's part, named by
+its :attr:`~studies.study.Study.report`, and the generic part of a study that names none),
+:mod:`~studies.report.builder` (their order and text) and :mod:`~studies.report.command`
+(writing the files, the command line). The studies and their results files come from the study
+registry: a registered study is in the report with its section, or with the generic one.
+Importing it is light: no torch, SB3, CasADi or Pyomo (building a report imports the study
+modules, which import none of torch, SB3 or gymnasium).
 """
 
 from __future__ import annotations

@@ -7,19 +7,22 @@
 alias ``--results`` names the same option).
 
 The stages, their commands and the stages each one reads the outputs of are the table of
-:mod:`studies.stages`: the sets, the offline studies, online-stability, the RCIS agent,
-online-robust, timing, objectives, then the report; ``timing`` runs alone (see below).
+:mod:`studies.stages`, derived from the study registry: the sets, then each study's stages
+(:meth:`studies.study.Study.stages`; for the paper's: the offline studies, online-stability, the
+RCIS agent, online-robust, timing, objectives), then the report; ``timing`` runs alone (its
+:attr:`~studies.study.Study.exclusive`, see below).
 
 **Side by side** (``--jobs N``; default: the cores this process may run on,
 ``len(os.sched_getaffinity(0))``). A stage starts as soon as every stage it needs has finished
 (or was skipped), up to ``N`` at a time, each as its own ``plantsim`` process; among the stages
 that are ready the table's order decides. ``timing`` runs alone — no stage beside it, none started
 while it runs — because it measures the wall time of each check and a training next to it would
-inflate them. The stages that train through a sweep (offline-training, sampling-efficiency, the
-robust agent, objectives) get ``--workers K`` with ``K`` = the cores divided by the number of
+inflate them. The stages that train through a sweep (a study with
+:attr:`~studies.study.Study.sweep`: offline-training, sampling-efficiency, the robust agent,
+objectives) get ``--workers K`` with ``K`` = the cores divided by the number of
 stages running at once when the stage starts (at least 1), so ``N`` stages times their sweep
 workers do not oversubscribe the machine; the other stages are one process each. ``--jobs 1``
-runs the stages one after another in the table's order in this process, as before.
+runs the stages one after another in the table's order in this process.
 
 **Output.** With ``--jobs 1`` a stage's own output (progress bars, tables) comes to the terminal
 and one line with its wall time follows it. With more jobs, two stages' progress bars would
