@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from plantsim.errors import ConfigError
+from studies.paper import PAPER
 from studies.report import summary, tables
 from studies.report.context import Context
 from studies.report.document import Block, Code, Para
@@ -86,7 +87,7 @@ TIMING = Section(
     (("Sec. 6.3 — time usage", tables.table_timing),),
     (("timing", "timing.png",
       "Sec. 6.3 (no paper figure): cost of one check and one update per check kind, against the "
-      "paper's MILP times and the 6 s sampling time."),),
+      f"paper's MILP times and the {PAPER['timing.dt'].value:g} s sampling time."),),
 )  # fmt: skip
 OBJECTIVES = Section(
     summary.rows_objectives,
