@@ -91,7 +91,8 @@ from studies.common import (
     check_study_basics,
     load_preset,
 )
-from studies.study import Study
+from studies.paper import paper_values
+from studies.study import RunStage, Study
 
 if TYPE_CHECKING:
     from controllers.ppo import CISPPO
@@ -118,17 +119,19 @@ persistent MILP 3-5 ms per check, mostly HiGHS itself, against ~60 µs for the c
 ~10 µs for the sound check in C; 2×10⁶ MILPs would take hours). The MILP computes the closed
 form's number (tested to 1e-6 on 10,000 cases with identical decisions), so the closed-form arm
 stands for it at full scale."""
-PAPER = {
-    "offline_failure_percent_rcis_agent": 6.41,
-    "offline_failure_percent_without_rcis_agent": 34.30,
-    "episodes": 10_000,
-    "left_R_r_milp_percent": 0.0,
-    "left_R_r_nominal_percent": 0.28,
-    "seconds_per_milp": 0.20,
-    "seconds_per_update": 2.0,
-    "sampling_time_seconds": 6.0,
-}
-"""Paper Sec. 6.1-6.3 (Pyomo + Gurobi on an i7-10700)."""
+PAPER = paper_values({
+    "offline_failure_percent_rcis_agent": "robust.rcis_agent_failure",
+    "offline_failure_percent_without_rcis_agent": "robust.without_rcis_failure",
+    "episodes": "online.episodes",
+    "left_R_r_milp_percent": "robust.milp_left",
+    "left_R_r_nominal_percent": "robust.nominal_left",
+    "seconds_per_milp": "timing.milp",
+    "seconds_per_update": "timing.update",
+    "sampling_time_seconds": "timing.dt",
+})  # fmt: skip
+"""Paper Sec. 6.1-6.3 (Pyomo + Gurobi on an i7-10700), from :data:`studies.paper.PAPER`; the
+MILP's exits as a percentage of the episodes."""
+PAPER["left_R_r_milp_percent"] = 100.0 * PAPER["left_R_r_milp_percent"] / PAPER["episodes"]
 
 
 @dataclass(frozen=True)
@@ -614,6 +617,28 @@ class OnlineRobust(Study):
     order = 4
     config = OnlineRobustConfig
     presets = "online_robust"
+    title = "Online under disturbance (Sec. 6.2)"
+    needs = ("sets", "robust-agent")  # the agent without RCIS it trains itself
+    set_file = "rcis"
+    report = "studies.report.sections:ONLINE_ROBUST"
 
     def run(self, config: OnlineRobustConfig) -> Path:
         return main(config)
+
+    @classmethod
+    def stages(cls, preset: str, root: Path, *, moved: bool) -> tuple[RunStage, ...]:
+        """The RCIS agent first (``robust-agent``: run 1 of offline-training on the RCIS,
+        under ``<root>/robust``, where :attr:`OnlineRobustConfig.agent_folder` looks), then
+        its own stage."""
+        rcis, out = str(root / "sets" / "rcis.json"), str(root / "robust")
+        argv = ("study", "offline-training", "--preset", preset, "--runs", "1",
+                "--set-file", rcis, "--out", out)  # fmt: skip
+        agent = RunStage(
+            "robust-agent",
+            argv,
+            takes_workers=True,  # offline-training runs a sweep
+            folder=root / "robust" / "offline-training" / preset,
+            study="offline-training",
+            title="RCIS-trained agent (Sec. 6.1, Fig. 8)",
+        )
+        return (agent, cls.run_stage(preset, root, moved=moved))
