@@ -7,7 +7,8 @@ the agent, the supervisor's generator and counters and the episodes' rows (:func
 after every chunk, sealed; a rerun of the same run continues after the last complete chunk with
 the same numbers. :func:`nominal_supervisor` builds Algorithm 2 on a CIS with the nominal check
 (a second FMU instance or the CasADi model, :func:`supervisor_model`) and the LQR as backup
-controller; :func:`load_agent` reads the offline agent a run starts from.
+controller; :func:`load_agent` reads the offline agent a run starts from. Instead of a saved
+agent, a run may supervise any controller (:mod:`controllers.proposers`).
 """
 
 from __future__ import annotations
@@ -53,10 +54,15 @@ def load_agent(folder: Path, spec: PlantSpec, hint: str) -> CISPPO:
         ConfigError: ``folder`` holds no saved agent; the message names it and adds ``hint``
             (how to make one).
     """
-    from controllers.ppo import CISPPO
-
     if not (folder / "agent.json").exists():
         raise ConfigError(f"no saved agent in {folder.resolve()}; {hint}")
+    return _load_saved(folder, spec)
+
+
+def _load_saved(folder: Path, spec: PlantSpec) -> CISPPO:
+    """The agent saved in ``folder`` (its files are checked by the agent's own ``load``)."""
+    from controllers.ppo import CISPPO
+
     return CISPPO.load(folder, spec)
 
 
@@ -122,8 +128,8 @@ def row_keys(spec: PlantSpec) -> list[str]:
 def run_online(
     state: Path,
     key: dict[str, Any],
-    agent_folder: Path,
-    make_supervisor: Callable[[CISPPO], SafetySupervisor],
+    agent_folder: Path | None,
+    make_supervisor: Callable[[Any], SafetySupervisor],
     x0: NDArray[np.float64],
     region: Any,
     *,
@@ -133,13 +139,14 @@ def run_online(
     desc: str = "online",
     row_extra: Callable[[Trajectory], dict[str, Any]] | None = None,
     plant: ResolvedPlant | None = None,
-) -> tuple[CISPPO, list[dict[str, Any]], dict[str, Any]]:
+    controller: Any = None,
+) -> tuple[Any, list[dict[str, Any]], dict[str, Any]]:
     """Online episodes (one per row of ``x0``) in resumable chunks, one agent learning throughout.
 
     Args:
         state: folder of the saved chunks (agent, supervisor generator and anchors, rows).
         key: JSON-ready identity of the run; saved chunks of another key are not reused.
-        agent_folder: the saved agent to start from.
+        agent_folder: the saved agent to start from (None with ``controller``).
         make_supervisor: builds the supervisor around an agent.
         x0: initial states ``(episodes, n_x)``.
         region: the set whose exits are counted (independently of the supervisor).
@@ -149,11 +156,15 @@ def run_online(
         desc: progress-bar label.
         row_extra: more columns of an episode's row, computed from its trajectory.
         plant: the plant the episodes run on (the paper's CSTR if None).
+        controller: instead of a saved agent, the controller to supervise (e.g. of
+            :func:`controllers.proposers.make_controller`): it is not saved with the chunks, its
+            ``reset()`` (if it has one) is called before every episode, and a run of one that
+            learns (:func:`controllers.proposers.learns`) starts over instead of resuming.
 
     Returns:
-        The final agent, one row per episode and the supervisor's counters.
+        The final agent (or ``controller``), one row per episode and the supervisor's counters.
     """
-    from controllers.ppo import CISPPO
+    from controllers.proposers import learns
     from plantsim.progress import progress
 
     plant = plant or resolve_plant()
@@ -167,7 +178,9 @@ def run_online(
     stats = SupervisorStats()
     done, sup_state = 0, None
     docs: list[dict[str, Any]] = []
-    for c in range(n_chunks):  # the complete chunks of this exact run, in order
+    saved = controller is None  # a saved agent is saved again with every chunk
+    resumable = saved or not learns(controller)  # a learning controller's state is not saved
+    for c in range(n_chunks if resumable else 0):  # the complete chunks of this run, in order
         f = state / f"chunk-{c:04d}.json"
         if not f.exists():
             break
@@ -182,18 +195,23 @@ def run_online(
     # resume after the last of them whose agent was kept (only the latest agents are)
     for c in range(len(docs) - 1, -1, -1):
         agent_dir = state / f"agent-{c:04d}"
-        if (agent_dir / "agent.json").exists():
+        if not saved or (agent_dir / "agent.json").exists():
             for doc in docs[: c + 1]:
                 rows.extend(doc["rows"])
             stats = SupervisorStats(**docs[c]["stats"])
             sup_state = (agent_dir, docs[c]["supervisor_state"])
             done = c + 1
             break
-    if sup_state is not None:
-        agent = CISPPO.load(sup_state[0], spec)
-        print(f"resuming {desc} after {done * chunk} episodes", file=sys.stderr)
+    if not saved:
+        agent = controller
+    elif sup_state is not None:
+        agent = _load_saved(sup_state[0], spec)
     else:
-        agent = CISPPO.load(agent_folder, spec)
+        assert agent_folder is not None, "run_online needs agent_folder or controller"
+        agent = _load_saved(agent_folder, spec)
+    if sup_state is not None:
+        print(f"resuming {desc} after {done * chunk} episodes", file=sys.stderr)
+    reset = getattr(agent, "reset", None) if not saved else None
     sup = make_supervisor(agent)
     if sup_state is not None:
         sup.set_rng_state(sup_state[1])
@@ -204,6 +222,8 @@ def run_online(
         chunk_rows = []
         for e in range(c * chunk, min((c + 1) * chunk, episodes)):
             sup.reset()
+            if callable(reset):
+                reset()
             dist, rng = disturbance(e) if disturbance is not None else (None, None)
             traj = run_closed_loop(
                 loop_plant, agent, x0[e], episode_steps, supervisor=sup, disturbance=dist, rng=rng
@@ -213,7 +233,8 @@ def run_online(
                 row.update(row_extra(traj))
             chunk_rows.append(row)
             bar.update(1)
-        agent.save(state / f"agent-{c:04d}")
+        if saved:
+            agent.save(state / f"agent-{c:04d}")
         write_json_atomic(
             state / f"chunk-{c:04d}.json",
             seal(
@@ -225,7 +246,7 @@ def run_online(
                 }
             ),
         )
-        if c >= 1:  # keep the two latest agents only
+        if saved and c >= 1:  # keep the two latest agents only
             shutil.rmtree(state / f"agent-{c - 1:04d}", ignore_errors=True)
         rows.extend(chunk_rows)
     bar.close()

@@ -30,6 +30,12 @@ each check is the timing study's (:mod:`studies.timing`). Outputs in
 the same starts and disturbance draws under each check), ``config.json``, ``arms/<arm>/``
 (resumable state and episode rows).
 
+**Any controller** (``controller``, :mod:`controllers.proposers`): instead of the saved agent,
+the economic MPC (``mpc``, nominal, on ``R_r``), the LQR backup controller (``lqr``) or a user's
+``module:attr`` proposes the inputs in every arm (a fresh one per arm). One that cannot learn
+runs with retraining off (``max_itr = 0``), recorded as ``learns: false``; the offline table then
+holds its row only, and the results go to ``<out>/online-robust/<preset>/<controller>/``.
+
 **Any plant.** ``plant`` (``--plant NAME --fmu PATH --param NAME=VALUE --binding FILE``) picks
 the plant; a plant other than the paper's CSTR reads its sets, agents and results under
 ``results/plants/<label>/`` and a set file of another plant is refused before any work. Every
@@ -58,13 +64,22 @@ import time
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
 from controllers.online import run_online
 from controllers.plant_models import backup_lqr, model_plant
+from controllers.proposers import (
+    batch_policy,
+    check_controller,
+    controller_identity,
+    controller_label,
+    learns,
+    make_controller,
+    supervisor_settings,
+)
 from controllers.safety import (
     LINEARIZERS,
     SafetyCheck,
@@ -92,9 +107,6 @@ from studies.common import (
     load_preset,
 )
 from studies.study import Study
-
-if TYPE_CHECKING:
-    from controllers.ppo import CISPPO
 
 __all__ = ["OnlineRobust", "DISTURBANCE_NOTES", "PAPER", "OnlineRobustConfig", "main"]
 
@@ -158,6 +170,14 @@ class OnlineRobustConfig:
     """The linearization of the closed form, the MILP and the ``adversarial`` disturbance
     (:data:`~controllers.safety.LINEARIZERS`, :func:`~controllers.safety.make_check`; part of
     those arms' identity only)."""
+    controller: str = "agent"
+    """What proposes the inputs under the supervisor (:mod:`controllers.proposers`): ``agent``
+    (the saved agent of ``agent``, learning online), ``mpc`` (the economic MPC on the RCIS),
+    ``lqr`` (the saturated LQR backup controller) or ``module:attr`` (a user's
+    ``factory(plant: ResolvedPlant) -> Controller``, a module or a ``.py`` file). One without
+    ``online_update`` runs with retraining off (``max_itr = 0``), and the offline table then has
+    the controller's row only. Results of a controller other than ``agent`` go to
+    ``<out>/online-robust/<preset>/<controller>/``."""
     agent: str = ""
     """A saved RCIS-trained agent; empty: run 1 of ``<out>/robust/offline-training/<preset>``."""
     without_agent: str = ""
@@ -208,12 +228,15 @@ class OnlineRobustConfig:
                 f"OnlineRobustConfig.linearizer = {self.linearizer!r} is not valid; choose one "
                 f"of: {', '.join(LINEARIZERS)}"
             )
+        check_controller(self.controller, "OnlineRobustConfig.controller")
         check_episode_steps(study=self.episode_steps, env=self.env, evaluation=self.evaluation)
 
     @property
     def folder(self) -> Path:
-        """Where this study's results go."""
-        return Path(self.out) / STUDY / self.preset
+        """Where this study's results go (a controller other than the agent: a sub-folder)."""
+        label = controller_label(self.controller)
+        base = Path(self.out) / STUDY / self.preset
+        return base if label is None else base / label
 
     @property
     def without_agent_folder(self) -> Path:
@@ -255,11 +278,14 @@ def _arms(cfg: OnlineRobustConfig) -> list[tuple[str, str]]:
     return arms
 
 
-_NOT_IN_ARM_KEY = ("without_agent", "cis_file", "checks", "disturbances", "worst", "linearizer")
+_NOT_IN_ARM_KEY = (
+    "without_agent", "cis_file", "checks", "disturbances", "worst", "linearizer", "controller",
+)  # fmt: skip
 """Config fields left out of every arm's resume key: those that change no arm's episodes (the
 offline table's second agent, which arms run — so that adding or reordering checks or
 disturbances keeps the arms already run), ``worst``, which only the ``worst`` arms' keys hold,
-and ``linearizer``, which only the arms that use it hold (:func:`_arm_key`)."""
+``linearizer``, which only the arms that use it hold (:func:`_arm_key`), and ``controller``,
+keyed apart (:func:`~controllers.proposers.controller_identity`, for one other than the agent)."""
 
 
 def _arm_key_config(cfg: OnlineRobustConfig) -> dict[str, Any]:
@@ -316,14 +342,20 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
     rp = resolve_plant(cfg.plant)
     spec = rp.spec
     rcis = _load_rcis(cfg.set_file, rp)  # fail fast: the RCIS of this plant, before any work
-    if not (cfg.agent_folder / "agent.json").exists():
+    by_name = cfg.controller != "agent"
+    if by_name:
+        offline = make_controller(cfg.controller, rp, rcis)
+    elif not (cfg.agent_folder / "agent.json").exists():
         plant_opt = "" if cfg.plant.is_default else f" --plant {cfg.plant.name}"
         raise ConfigError(
             f"no saved agent in {cfg.agent_folder.resolve()}; train one with `plantsim study "
             f"offline-training --preset {cfg.preset} --runs 1 --set-file {cfg.set_file} "
             f"--out {Path(cfg.out) / 'robust'}{plant_opt}` or give --agent PATH"
         )
-    offline = CISPPO.load(cfg.agent_folder, spec)
+    else:
+        offline = CISPPO.load(cfg.agent_folder, spec)
+    learning = learns(offline)
+    sup_cfg = supervisor_settings(cfg.supervisor, learning)
     folder = cfg.folder
     folder.mkdir(parents=True, exist_ok=True)
     write_json_atomic(folder / "config.json", to_dict(cfg))
@@ -331,45 +363,20 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
     test_path, test_digest = prepare_test_states(folder, Rr, cfg.evaluation, spec)
     x_test = np.loadtxt(test_path, delimiter=",", skiprows=1, ndmin=2)
     test_plant = rp.batch(min(cfg.evaluation.batch, len(x_test)))
-    f_off = failure_rate(offline.act_batch, test_plant, Rr, x_test, cfg.episode_steps)
-    without_folder = _without_agent(cfg)
-    without = CISPPO.load(without_folder, spec)
-    f_without = failure_rate(without.act_batch, test_plant, Rr, x_test, cfg.episode_steps)
-    on_cis = None
-    if cfg.cis_file:  # the paper's 34.30% test: states in the CIS R, a failure leaves R
-        R_cis, _ = load_safe_set(cfg.cis_file, spec, None if cfg.plant.is_default else rp)
-        (folder / "cis-test").mkdir(exist_ok=True)
-        cis_path, _ = prepare_test_states(folder / "cis-test", R_cis, cfg.evaluation, spec)
-        x_cis = np.loadtxt(cis_path, delimiter=",", skiprows=1, ndmin=2)
-        on_cis = failure_rate(without.act_batch, test_plant, R_cis, x_cis, cfg.episode_steps)
-    paper = cfg.plant.is_default  # the paper's numbers are the CSTR's: none beside another's
-    offline_table = {
-        "test": (
-            f"{f_off.n_episodes} initial states uniform in R_r (seed {cfg.evaluation.seed}), "
-            f"{cfg.episode_steps} steps of the nominal plant FMU; a failure is an episode that "
-            "leaves R_r"
-        ),
-        "rcis_agent": {
-            "agent": str(cfg.agent_folder),
-            "trained_on": "R_r: initial states, reward set and state reset",
-            "failure_percent": 100 * f_off.rate,
-            "paper_percent": PAPER["offline_failure_percent_rcis_agent"] if paper else None,
-        },
-        "without_rcis_agent": {
-            "agent": str(without_folder),
-            "trained_on": "the box X: initial states, reward set and state reset (no set)",
-            "failure_percent": 100 * f_without.rate,
-            "paper_percent": PAPER["offline_failure_percent_without_rcis_agent"] if paper else None,
-            "failure_percent_on_cis_test": None if on_cis is None else 100 * on_cis.rate,
-            "cis_test": None
-            if on_cis is None
-            else (
-                f"{on_cis.n_episodes} initial states uniform in the CIS of {cfg.cis_file} "
-                f"(seed {cfg.evaluation.seed}); a failure leaves the CIS (the test of the "
-                "paper's 34.30%, Sec. 5.4)"
-            ),
-        },
-    }
+    f_off = failure_rate(batch_policy(offline), test_plant, Rr, x_test, cfg.episode_steps)
+    if by_name:  # the controller's row only: the table compares agents trained with and without
+        offline_table = {
+            "test": _offline_test(cfg, f_off),
+            "rcis_agent": {
+                "agent": f"controller {cfg.controller}",
+                "trained_on": "not trained (a controller given by name)",
+                "failure_percent": 100 * f_off.rate,
+                "paper_percent": None,
+            },
+            "without_rcis_agent": None,
+        }
+    else:
+        offline_table = _offline_table(cfg, f_off, rp, folder, test_plant, x_test, Rr)
     x0_all = np.asarray(Rr.sample(np.random.default_rng(cfg.seed), cfg.episodes), np.float64)
     W = spec.W
     lin = resolve_linearizer(cfg.linearizer, rp)
@@ -402,15 +409,20 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
         if d == "worst":
             search = dist.describe()
 
-        def make(agent: CISPPO, check: SafetyCheck = check) -> SafetySupervisor:
+        def make(agent: Any, check: SafetyCheck = check) -> SafetySupervisor:
             return SafetySupervisor(
-                check, agent, rcis, cfg.supervisor, backup_controller=lqr, env_config=cfg.env
+                check, agent, rcis, sup_cfg, backup_controller=lqr, env_config=cfg.env
             )
 
+        if by_name:  # every arm starts from a fresh controller, as from the same offline agent
+            proposer = offline if not arms else make_controller(cfg.controller, rp, rcis)
+            who = controller_identity(cfg.controller)
+        else:
+            proposer, who = None, {"agent": offline.parameters_digest()}
         _, rows, stats = run_online(
             folder / "arms" / name,
-            {**_arm_key(cfg, c, d, lin), "arm": name, "agent": offline.parameters_digest()},
-            cfg.agent_folder,
+            {**_arm_key(cfg, c, d, lin), "arm": name, **who},
+            None if by_name else cfg.agent_folder,
             make,
             x0_all[:n],
             Rr,
@@ -419,6 +431,7 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
             disturbance=episodes_of,
             desc=name,
             plant=rp,
+            controller=proposer,
         )
         left = sum(int(r["left_R"]) for r in rows)
         arms[name] = {
@@ -436,12 +449,69 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
             "wall_seconds": time.perf_counter() - t0,
         }
     _figures(cfg, rcis, offline, x_test[:2], lqr, rp)
-    _write(folder, cfg, arms, f_off, offline_table, test_digest, t_start, rp, checks, search)
+    _write(
+        folder, cfg, arms, f_off, offline_table, test_digest, t_start, rp, checks, search,
+        learning,
+    )  # fmt: skip
     return folder
 
 
+def _offline_test(cfg: OnlineRobustConfig, f_off: Any) -> str:
+    """What the offline failure rates are measured on."""
+    return (
+        f"{f_off.n_episodes} initial states uniform in R_r (seed {cfg.evaluation.seed}), "
+        f"{cfg.episode_steps} steps of the nominal plant FMU; a failure is an episode that "
+        "leaves R_r"
+    )
+
+
+def _offline_table(
+    cfg: OnlineRobustConfig, f_off: Any, rp: ResolvedPlant, folder: Path, test_plant: Any,
+    x_test: Any, Rr: Any,
+) -> dict[str, Any]:  # fmt: skip
+    """The offline failure table: the RCIS agent's rate ``f_off`` beside the agent trained
+    without any set (on R_r's test states and, with ``cis_file``, on the CIS's)."""
+    from controllers.ppo import CISPPO
+
+    spec = rp.spec
+    without_folder = _without_agent(cfg)
+    without = CISPPO.load(without_folder, spec)
+    f_without = failure_rate(without.act_batch, test_plant, Rr, x_test, cfg.episode_steps)
+    on_cis = None
+    if cfg.cis_file:  # the paper's 34.30% test: states in the CIS R, a failure leaves R
+        R_cis, _ = load_safe_set(cfg.cis_file, spec, None if cfg.plant.is_default else rp)
+        (folder / "cis-test").mkdir(exist_ok=True)
+        cis_path, _ = prepare_test_states(folder / "cis-test", R_cis, cfg.evaluation, spec)
+        x_cis = np.loadtxt(cis_path, delimiter=",", skiprows=1, ndmin=2)
+        on_cis = failure_rate(without.act_batch, test_plant, R_cis, x_cis, cfg.episode_steps)
+    paper = cfg.plant.is_default  # the paper's numbers are the CSTR's: none beside another's
+    return {
+        "test": _offline_test(cfg, f_off),
+        "rcis_agent": {
+            "agent": str(cfg.agent_folder),
+            "trained_on": "R_r: initial states, reward set and state reset",
+            "failure_percent": 100 * f_off.rate,
+            "paper_percent": PAPER["offline_failure_percent_rcis_agent"] if paper else None,
+        },
+        "without_rcis_agent": {
+            "agent": str(without_folder),
+            "trained_on": "the box X: initial states, reward set and state reset (no set)",
+            "failure_percent": 100 * f_without.rate,
+            "paper_percent": PAPER["offline_failure_percent_without_rcis_agent"] if paper else None,
+            "failure_percent_on_cis_test": None if on_cis is None else 100 * on_cis.rate,
+            "cis_test": None
+            if on_cis is None
+            else (
+                f"{on_cis.n_episodes} initial states uniform in the CIS of {cfg.cis_file} "
+                f"(seed {cfg.evaluation.seed}); a failure leaves the CIS (the test of the "
+                "paper's 34.30%, Sec. 5.4)"
+            ),
+        },
+    }
+
+
 def _figures(
-    cfg: OnlineRobustConfig, rcis: Any, agent: CISPPO, x0: Any, lqr: Any, rp: ResolvedPlant
+    cfg: OnlineRobustConfig, rcis: Any, agent: Any, x0: Any, lqr: Any, rp: ResolvedPlant
 ) -> None:
     """Two episodes of the offline agent under uniform w from the same starts and the same
     disturbance draws, once per check (``max_itr = 0``: the agent itself plus the backup)."""
@@ -483,6 +553,7 @@ def _write(
     rp: ResolvedPlant,
     checks: dict[str, SafetyCheck],
     worst_search: dict[str, Any] | None,
+    learning: bool,
 ) -> None:
     cols = ["arm", "check", "disturbance", "episodes", "episodes_left_R_r", "left_percent",
             "steps_outside_R_r", "unsafe_proposals", "resolved_by_retraining",
@@ -497,7 +568,9 @@ def _write(
         "config": to_dict(cfg),
         "set_file": cfg.set_file,
         "set_sha256": file_digest(cfg.set_file),
-        "agent": str(cfg.agent_folder),
+        "controller": cfg.controller,
+        "learns": learning,
+        "agent": None if cfg.controller != "agent" else str(cfg.agent_folder),
         "test_states_sha256": test_digest,
         "offline_failure_percent": 100 * f_off.rate,
         "n_test": f_off.n_episodes,
@@ -532,14 +605,19 @@ def _write(
     def pp(v: Any) -> str:
         return f"{v:>7.2f}%" if paper and v is not None else ""
 
+    if cfg.controller != "agent" or not learning:
+        learn = "learns online" if learning else "does not learn: retraining off (max_itr = 0)"
+        print(f"controller {cfg.controller}   ({learn})")
+    first = "trained with the RCIS" if cfg.controller == "agent" else f"controller {cfg.controller}"
     for key, name in (
-        ("rcis_agent", "trained with the RCIS"),
+        ("rcis_agent", first),
         ("without_rcis_agent", "trained without RCIS (box X)"),
     ):
         row = offline_table[key]
-        print(f"  {name:<34}{row['failure_percent']:>7.2f}%{pp(row['paper_percent'])}")
+        if row is not None:
+            print(f"  {name:<34}{row['failure_percent']:>7.2f}%{pp(row['paper_percent'])}")
     w = offline_table["without_rcis_agent"]
-    if w["failure_percent_on_cis_test"] is not None:
+    if w is not None and w["failure_percent_on_cis_test"] is not None:
         print(
             f"  {'  the same, on the CIS test':<34}{w['failure_percent_on_cis_test']:>7.2f}%"
             f"{pp(w['paper_percent'])}  ({w['cis_test']})"

@@ -20,6 +20,12 @@ of safe steps and of retraining steps; wall time. Files: ``episodes.csv`` (one r
 episode), ``figure_episodes.csv``, ``state_trajectories.png`` (Fig. 5), ``input_trajectories.png``
 (Fig. 6), ``retrained-agent/``, ``test_states.csv``, ``config.json``.
 
+**Any controller** (``controller``, :mod:`controllers.proposers`): instead of the saved agent,
+the economic MPC (``mpc``), the LQR backup controller (``lqr``) or a user's ``module:attr``
+proposes the inputs. One that cannot learn runs with retraining off (``max_itr = 0``: a rejected
+proposal goes straight to the backup), recorded as ``learns: false`` (no retrained agent, no
+retrained failure rate); its results go to ``<out>/online-stability/<preset>/<controller>/``.
+
 Resumable (:func:`controllers.online.run_online`): the online run is cut into chunks of
 ``chunk`` episodes; after each, the agent, the supervisor's generator and anchors, and the
 chunk's episode rows are saved atomically (``state/``). A rerun continues after the last complete
@@ -40,6 +46,15 @@ from numpy.typing import NDArray
 from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
 from controllers.online import load_agent, nominal_supervisor, row_keys, run_online
+from controllers.proposers import (
+    batch_policy,
+    check_controller,
+    controller_identity,
+    controller_label,
+    learns,
+    make_controller,
+    supervisor_settings,
+)
 from controllers.supervisor import SafetySupervisor, SupervisorConfig
 from plantsim.config import ConfigError, to_dict
 from plantsim.env_config import EnvConfig
@@ -90,6 +105,13 @@ class OnlineStabilityConfig:
     uniform (reported)."""
     hard_start_candidates: int = 2_000
     """Candidate states searched for hard starts (one unsupervised episode each, in a batch)."""
+    controller: str = "agent"
+    """What proposes the inputs under the supervisor (:mod:`controllers.proposers`): ``agent``
+    (the saved agent of ``agent``, learning online), ``mpc`` (the economic MPC on the CIS),
+    ``lqr`` (the saturated LQR backup controller) or ``module:attr`` (a user's
+    ``factory(plant: ResolvedPlant) -> Controller``, a module or a ``.py`` file). One without
+    ``online_update`` runs with retraining off (``max_itr = 0``). Results of a controller other
+    than ``agent`` go to ``<out>/online-stability/<preset>/<controller>/``."""
     agent: str = ""
     """A saved agent folder; empty: run 1 of ``<out>/offline-training/<agent_preset>``."""
     agent_preset: str = ""
@@ -132,12 +154,15 @@ class OnlineStabilityConfig:
                 f"OnlineStabilityConfig.model = {self.model!r} is not valid; "
                 f"choose one of: {', '.join(_MODELS)}"
             )
+        check_controller(self.controller, "OnlineStabilityConfig.controller")
         check_episode_steps(study=self.episode_steps, env=self.env, evaluation=self.evaluation)
 
     @property
     def folder(self) -> Path:
-        """Where this study's results go."""
-        return Path(self.out) / STUDY / self.preset
+        """Where this study's results go (a controller other than the agent: a sub-folder)."""
+        label = controller_label(self.controller)
+        base = Path(self.out) / STUDY / self.preset
+        return base if label is None else base / label
 
     @property
     def agent_folder(self) -> Path:
@@ -150,6 +175,14 @@ class OnlineStabilityConfig:
 
 def _load_cis(path: str, plant: ResolvedPlant | None = None) -> Any:
     return load_certified_set(path, robust=False, plant=plant)
+
+
+def _key_config(cfg: OnlineStabilityConfig) -> dict[str, Any]:
+    """The config in the online run's resume key; the controller is keyed apart
+    (:func:`~controllers.proposers.controller_identity`, for a controller other than the agent)."""
+    d = to_dict(cfg)
+    d.pop("controller")
+    return d
 
 
 def _load_agent(cfg: OnlineStabilityConfig, spec: PlantSpec) -> CISPPO:
@@ -171,7 +204,7 @@ def _supervisor(
 def _figure_runs(
     cfg: OnlineStabilityConfig,
     cis: Any,
-    agents: dict[str, CISPPO],
+    agents: dict[str, Any],
     x0: NDArray[np.float64],
     rp: ResolvedPlant,
 ) -> dict[str, list[Trajectory]]:
@@ -195,18 +228,18 @@ own, so the uniform starts are the same draws with and without hard starts."""
 
 
 def _hard_starts(
-    cfg: OnlineStabilityConfig, agent: CISPPO, plant: Any, R: Any, x0: NDArray[np.float64]
+    cfg: OnlineStabilityConfig, policy: Any, plant: Any, R: Any, x0: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], dict[str, Any]]:
     """``x0`` with its first ``round(share * episodes)`` rows replaced by states from which the
-    offline agent alone fails (:attr:`OnlineStabilityConfig.hard_start_share`), and what was
-    found."""
+    offline agent (batched ``policy``) alone fails
+    (:attr:`OnlineStabilityConfig.hard_start_share`), and what was found."""
     want = round(cfg.hard_start_share * cfg.episodes)
     info: dict[str, Any] = {"share": cfg.hard_start_share, "wanted": want, "found": 0}
     if want == 0:
         return x0, info
     rng = np.random.default_rng([cfg.seed, HARD_START_STREAM])
     cand = np.asarray(R.sample(rng, cfg.hard_start_candidates), dtype=np.float64)
-    res = failure_rate(agent.act_batch, plant, R, cand, cfg.episode_steps)
+    res = failure_rate(policy, plant, R, cand, cfg.episode_steps)
     hard = cand[np.flatnonzero(res.failed)[:want]]
     info.update(found=len(hard), candidates=len(cand), candidates_failed=res.n_failed)
     if len(hard) < want:
@@ -224,7 +257,11 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     t_start = time.perf_counter()
     rp = resolve_plant(cfg.plant)
     cis = _load_cis(cfg.set_file, rp)  # fail fast, before any work
-    offline = _load_agent(cfg, rp.spec)
+    by_name = cfg.controller != "agent"
+    offline = make_controller(cfg.controller, rp, cis) if by_name else _load_agent(cfg, rp.spec)
+    learning = learns(offline)
+    sup_cfg = supervisor_settings(cfg.supervisor, learning)
+    policy = batch_policy(offline)
     folder = cfg.folder
     folder.mkdir(parents=True, exist_ok=True)
     write_json_atomic(folder / "config.json", to_dict(cfg))
@@ -232,25 +269,32 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     test_path, test_digest = prepare_test_states(folder, R, cfg.evaluation, rp.spec)
     x_test = np.loadtxt(test_path, delimiter=",", skiprows=1, ndmin=2)
     test_plant = rp.batch(min(cfg.evaluation.batch, len(x_test)))
-    f_off = failure_rate(offline.act_batch, test_plant, R, x_test, cfg.episode_steps)
+    f_off = failure_rate(policy, test_plant, R, x_test, cfg.episode_steps)
     x0 = np.asarray(R.sample(np.random.default_rng(cfg.seed), cfg.episodes), dtype=np.float64)
-    x0, hard = _hard_starts(cfg, offline, test_plant, R, x0)
+    x0, hard = _hard_starts(cfg, policy, test_plant, R, x0)
+    if by_name:
+        key = {"config": _key_config(cfg), **controller_identity(cfg.controller)}
+    else:
+        key = {"config": _key_config(cfg), "agent": offline.parameters_digest()}
     t0 = time.perf_counter()
     retrained, rows, stats = run_online(
         folder / "state",
-        {"config": to_dict(cfg), "agent": offline.parameters_digest()},
-        cfg.agent_folder,
-        lambda agent: _supervisor(cfg, cis, agent, cfg.supervisor, rp),
+        key,
+        None if by_name else cfg.agent_folder,
+        lambda agent: _supervisor(cfg, cis, agent, sup_cfg, rp),
         x0,
         R,
         episode_steps=cfg.episode_steps,
         chunk=cfg.chunk,
         desc=STUDY,
         plant=rp,
+        controller=offline if by_name else None,
     )
     t_online = time.perf_counter() - t0
-    retrained.save(folder / "retrained-agent")
-    f_re = failure_rate(retrained.act_batch, test_plant, R, x_test, cfg.episode_steps)
+    f_re = None
+    if learning:
+        retrained.save(folder / "retrained-agent")
+        f_re = failure_rate(batch_policy(retrained), test_plant, R, x_test, cfg.episode_steps)
 
     keys = row_keys(rp.spec)
     write_csv_atomic(folder / "episodes.csv", keys, [[r[k] for k in keys] for r in rows])
@@ -258,7 +302,8 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     pick = list(failing[: cfg.figure_episodes])
     pick += [i for i in range(len(x_test)) if i not in pick][: cfg.figure_episodes - len(pick)]
     fig_x0 = x_test[pick]
-    runs = _figure_runs(cfg, cis, {"offline": offline, "retrained": retrained}, fig_x0, rp)
+    shown = {"offline": offline, "retrained": retrained} if learning else {"offline": offline}
+    runs = _figure_runs(cfg, cis, shown, fig_x0, rp)
     _write_figure_csv(folder / "figure_episodes.csv", runs, rp.spec)
     _plot(folder, runs, cis, cfg)
 
@@ -269,9 +314,11 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
         "plant": rp.provenance(),
         "set_file": cfg.set_file,
         "set_sha256": file_digest(cfg.set_file),
-        "agent": str(cfg.agent_folder),
-        "agent_digest_offline": offline.parameters_digest(),
-        "agent_digest_retrained": retrained.parameters_digest(),
+        "controller": cfg.controller,
+        "learns": learning,
+        "agent": None if by_name else str(cfg.agent_folder),
+        "agent_digest_offline": _digest(offline),
+        "agent_digest_retrained": _digest(retrained) if learning else None,
         "test_states": test_path.name,
         "test_states_sha256": test_digest,
         "supervisor_check": _supervisor(cfg, cis, offline, cfg.supervisor, rp).check.describe(),
@@ -286,10 +333,10 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
         },
         "failure_rate_percent": {
             "offline": 100 * f_off.rate,
-            "retrained": 100 * f_re.rate,
+            "retrained": None if f_re is None else 100 * f_re.rate,
             "n_test": f_off.n_episodes,
             "n_failed_offline": f_off.n_failed,
-            "n_failed_retrained": f_re.n_failed,
+            "n_failed_retrained": None if f_re is None else f_re.n_failed,
         },
         "figure_test_state_indices": [int(i) for i in pick],
         "paper": PAPER,
@@ -298,6 +345,12 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     write_json_atomic(folder / "results.json", seal(results))
     _print(results, cfg)
     return folder
+
+
+def _digest(agent: Any) -> str | None:
+    """The agent's parameters digest (None for a controller without one)."""
+    fn = getattr(agent, "parameters_digest", None)
+    return fn() if callable(fn) else None
 
 
 def _write_figure_csv(path: Path, runs: dict[str, list[Trajectory]], spec: PlantSpec) -> None:
@@ -330,9 +383,13 @@ def _plot(
 ) -> None:
     from studies.plots import plot_compared_inputs, plot_compared_states
 
-    labels = {"offline": "offline agent", "retrained": "retrained agent"}
+    if cfg.controller == "agent":
+        labels = {"offline": "offline agent", "retrained": "retrained agent"}
+        tag = f"offline vs retrained agent (paper Fig. %d; {cfg.preset} preset)"
+    else:
+        labels = {"offline": f"controller {cfg.controller}", "retrained": "retrained"}
+        tag = f"controller {cfg.controller} (cf. paper Fig. %d; {cfg.preset} preset)"
     runs = {labels[k]: v for k, v in runs.items()}
-    tag = f"offline vs retrained agent (paper Fig. %d; {cfg.preset} preset)"
     plot_compared_states(
         runs, cis.polytope, folder / "state_trajectories.png", "CIS R",
         "State trajectories, " + tag % 5,
@@ -345,6 +402,11 @@ def _print(results: dict[str, Any], cfg: OnlineStabilityConfig) -> None:
     print(
         f"\nOnline stability ({cfg.preset}: {on['episodes']} episodes x {cfg.episode_steps} steps)"
     )
+    if results["controller"] != "agent" or not results["learns"]:
+        learn = (
+            "learns online" if results["learns"] else "does not learn: retraining off (max_itr = 0)"
+        )
+        print(f"controller {results['controller']}   ({learn})")
     print(f"episodes that left R      {on['episodes_left_R']:>8}   (paper: 0 of 10,000)")
     hard = on.get("hard_starts") or {}
     if hard.get("wanted"):
@@ -360,10 +422,11 @@ def _print(results: dict[str, Any], cfg: OnlineStabilityConfig) -> None:
     print(f"  backup controller       {on['backup_controller']:>8}")
     print(f"  backup table            {on['backup_table']:>8}")
     print(f"online updates            {on['updates']:>8}")
-    print(
-        f"failure rate offline      {fr['offline']:>7.2f}%   (paper 7.91%)\n"
-        f"failure rate retrained    {fr['retrained']:>7.2f}%   (paper 0.02%)"
-    )
+    print(f"failure rate offline      {fr['offline']:>7.2f}%   (paper 7.91%)")
+    if fr["retrained"] is None:
+        print("failure rate retrained         n/a   (the controller does not learn)")
+    else:
+        print(f"failure rate retrained    {fr['retrained']:>7.2f}%   (paper 0.02%)")
     print(
         f"per step: safe {1e6 * on['mean_seconds_safe_step']:.1f} µs, "
         f"unsafe {1e3 * on['mean_seconds_unsafe_step']:.1f} ms; "
