@@ -18,7 +18,7 @@ import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,12 +34,10 @@ from plantsim.io import CorruptFileError, check_sealed, read_json, seal, write_j
 from plantsim.plant_config import ResolvedPlant, resolve_plant
 from plantsim.spec import PlantSpec
 
-if TYPE_CHECKING:
-    from controllers.ppo import CISPPO
-
 __all__ = [
     "episode_row",
     "load_agent",
+    "load_saved_agent",
     "nominal_supervisor",
     "row_keys",
     "run_online",
@@ -47,8 +45,8 @@ __all__ = [
 ]
 
 
-def load_agent(folder: Path, spec: PlantSpec, hint: str) -> CISPPO:
-    """The agent saved in ``folder`` for ``spec``.
+def load_agent(folder: Path, spec: PlantSpec, hint: str) -> Any:
+    """The agent saved in ``folder`` for ``spec`` (:func:`load_saved_agent`).
 
     Raises:
         ConfigError: ``folder`` holds no saved agent; the message names it and adds ``hint``
@@ -56,14 +54,24 @@ def load_agent(folder: Path, spec: PlantSpec, hint: str) -> CISPPO:
     """
     if not (folder / "agent.json").exists():
         raise ConfigError(f"no saved agent in {folder.resolve()}; {hint}")
-    return _load_saved(folder, spec)
+    return load_saved_agent(folder, spec)
 
 
-def _load_saved(folder: Path, spec: PlantSpec) -> CISPPO:
-    """The agent saved in ``folder`` (its files are checked by the agent's own ``load``)."""
-    from controllers.ppo import CISPPO
+def load_saved_agent(folder: Path, spec: PlantSpec) -> Any:
+    """The agent saved in ``folder``: a :class:`~controllers.ppo.CISPPO`, or the
+    :class:`~controllers.offpolicy.CISOffPolicy` its ``agent.json`` names (``algo``: ``sac`` or
+    ``td3``); its files are checked by the agent's own ``load``."""
+    try:
+        algo = read_json(folder / "agent.json").get("algo", "ppo")
+    except (FileNotFoundError, CorruptFileError):
+        algo = "ppo"  # CISPPO.load names what is missing or corrupt
+    if algo == "ppo":
+        from controllers.ppo import CISPPO
 
-    return CISPPO.load(folder, spec)
+        return CISPPO.load(folder, spec)
+    from controllers.offpolicy import CISOffPolicy
+
+    return CISOffPolicy.load(folder, spec)
 
 
 def supervisor_model(kind: str, plant: ResolvedPlant) -> OneStepModel:
@@ -205,10 +213,10 @@ def run_online(
     if not saved:
         agent = controller
     elif sup_state is not None:
-        agent = _load_saved(sup_state[0], spec)
+        agent = load_saved_agent(sup_state[0], spec)
     else:
         assert agent_folder is not None, "run_online needs agent_folder or controller"
-        agent = _load_saved(agent_folder, spec)
+        agent = load_saved_agent(agent_folder, spec)
     if sup_state is not None:
         print(f"resuming {desc} after {done * chunk} episodes", file=sys.stderr)
     reset = getattr(agent, "reset", None) if not saved else None

@@ -49,10 +49,12 @@ if TYPE_CHECKING:
     pass
 
 __all__ = [
+    "ALGOS",
     "RUNNING_WINDOW",
     "TRAINERS",
     "RunPlan",
     "TrainingInputs",
+    "check_algo",
     "check_task_memory",
     "check_trainer",
     "load_inputs",
@@ -71,6 +73,25 @@ TRAINERS = ("batched", "sb3")
 """``"batched"``: :class:`~controllers.batched.BatchedPPO`, seeds trained together;
 ``"sb3"``: :class:`~controllers.ppo.CISPPO`, one process per run."""
 RUNNING_WINDOW = 100  # paper Sec. 5.2: running average over the past 100 episodes
+ALGOS = ("ppo", "sac", "td3")
+"""The training algorithms: SB3's PPO (:class:`~controllers.ppo.CISPPO`), SAC and TD3
+(:class:`~controllers.offpolicy.CISOffPolicy`), all on the same CIS environment."""
+
+
+def check_algo(algo: str, trainer: str) -> None:
+    """The algorithm settings of a training study config.
+
+    Raises:
+        ConfigError: ``algo`` is not one of :data:`ALGOS`, or is not PPO with the batched
+            trainer (which is PPO's).
+    """
+    if algo not in ALGOS:
+        raise ConfigError(f"algo {algo!r} is not valid; choose one of: {', '.join(ALGOS)}")
+    if algo != "ppo" and trainer == "batched":
+        raise ConfigError(
+            f"algo {algo!r} trains with trainer 'sb3' only (the batched trainer is PPO's); "
+            "give --trainer sb3"
+        )
 
 
 def check_trainer(trainer: str, seeds_per_task: int) -> None:
@@ -156,20 +177,30 @@ def train_and_evaluate(args: dict[str, Any], progress: Callable[[int], None]) ->
     ``args``: ``ppo``, ``env``, ``evaluation`` (config dicts), ``cis`` (bool: S = the CIS, or X),
     ``set_file`` + ``set_digest``, ``test_states`` + ``test_digest``, ``checkpoints`` (increasing
     episode counts; the last equals ``ppo.episodes``), ``agent_dir`` (where the final agent is
-    saved, or None). Training k episodes and continuing is exactly training at once (constant
-    learning rate; tested), so every checkpoint is "an agent trained for k episodes".
+    saved, or None), optionally ``algo`` (:data:`ALGOS`; absent: PPO). Training k episodes and
+    continuing is exactly training at once (constant learning rate; tested), so every checkpoint
+    is "an agent trained for k episodes".
 
     Returns:
         ``scores`` (unscaled, per episode), ``checkpoints`` (per checkpoint: ``episodes``,
         ``failure_rate`` (fraction), ``n_failed``, ``policy_digest``), ``seconds_train`` and
         ``seconds_eval`` (wall time, s), ``steps_per_second`` (training env-steps per second).
     """
-    from controllers.ppo import CISPPO
     from plantsim.envs import CISVecEnv
 
     inp = load_inputs(args)
     ppo, ev, x0, plant = inp.ppo, inp.ev, inp.x0, inp.plant
-    agent = CISPPO(CISVecEnv(plant.batch(ppo.n_envs), inp.S, inp.env), plant.spec, ppo)
+    venv = CISVecEnv(plant.batch(ppo.n_envs), inp.S, inp.env)
+    algo = args.get("algo", "ppo")
+    agent: Any
+    if algo == "ppo":
+        from controllers.ppo import CISPPO
+
+        agent = CISPPO(venv, plant.spec, ppo)
+    else:
+        from controllers.offpolicy import CISOffPolicy
+
+        agent = CISOffPolicy(algo, venv, plant.spec, ppo)
     test_plant = plant.batch(min(ev.batch, len(x0)))
     checkpoints, t_train, t_eval = [], 0.0, 0.0
     for k in args["checkpoints"]:

@@ -21,6 +21,12 @@ seed alone with :class:`controllers.ppo.CISPPO` (one task per run,
   (``run-XX.json`` for ``sb3``; ``runs-01-10.json`` per group for ``batched``, with per-run
   copies in ``runs/per-run/run-XX.json``) and the saved agents ``runs/run-XX-agent/``.
 
+**SAC and TD3** (``algo``): SB3's off-policy algorithms trained with the same three CIS options
+(initial states, reward set, state reset: env options) on the same environment
+(:class:`controllers.offpolicy.CISOffPolicy`, ``trainer = "sb3"``), their results in
+``<out>/offline-training/<preset>/<algo>/``; their saved agents load in the online studies
+(``--agent``), which run them with retraining off (they have no online update).
+
 The training runs and their sweep are :mod:`controllers.training`'s; the offline studies'
 command line is :mod:`studies.common`'s.
 """
@@ -38,8 +44,10 @@ from numpy.typing import NDArray
 from controllers.evaluation import EvalConfig, prepare_test_states
 from controllers.ppo_config import PPOConfig
 from controllers.training import (
+    ALGOS,
     RUNNING_WINDOW,
     TRAINERS,
+    check_algo,
     check_trainer,
     plan_run,
     plant_args,
@@ -72,8 +80,14 @@ class OfflineTrainingConfig:
     """Independent training runs (paper: 20)."""
     seed: int = 0
     """Run ``i`` uses seed ``seed + i`` (torch, SB3 and the env instances)."""
+    algo: str = field(default="ppo", metadata={"choices": ALGOS})
+    """The RL algorithm, SB3's own class on the same CIS environment: ``ppo`` (the paper's),
+    ``sac`` or ``td3`` (:mod:`controllers.offpolicy`; with ``trainer = "sb3"`` only, and with
+    the hyperparameters of ``ppo`` they share). Results of an algorithm other than PPO go to
+    ``<out>/offline-training/<preset>/<algo>/``."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    """PPO hyperparameters (``ppo.seed`` is ignored: the run seed replaces it)."""
+    """PPO hyperparameters (``ppo.seed`` is ignored: the run seed replaces it); SAC and TD3 take
+    the ones they share (:mod:`controllers.offpolicy`)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """Training env; the with-CIS setup (paper Sec. 5.2)."""
     evaluation: EvalConfig = field(default_factory=EvalConfig)
@@ -96,12 +110,14 @@ class OfflineTrainingConfig:
     def __post_init__(self) -> None:
         check_study_basics(self.preset, self.runs, self.seed, self.workers)
         check_trainer(self.trainer, self.seeds_per_task)
+        check_algo(self.algo, self.trainer)
         check_episode_steps(ppo=self.ppo, env=self.env, evaluation=self.evaluation)
 
     @property
     def folder(self) -> Path:
-        """Where this study's results go."""
-        return Path(self.out) / STUDY / self.preset
+        """Where this study's results go (an algorithm other than PPO: a sub-folder)."""
+        base = Path(self.out) / STUDY / self.preset
+        return base if self.algo == "ppo" else base / self.algo
 
 
 # -- the study ------------------------------------------------------------------------------------
@@ -132,6 +148,7 @@ def main(config: OfflineTrainingConfig | None = None) -> Path:
                 "checkpoints": [cfg.ppo.episodes],
                 "agent_dir": str(folder / "runs" / f"run-{i + 1:02d}-agent"),
                 **plant_args(cfg.plant),
+                **({} if cfg.algo == "ppo" else {"algo": cfg.algo}),
             },
         )
         for i, s in enumerate(seeds)
@@ -177,6 +194,7 @@ def main(config: OfflineTrainingConfig | None = None) -> Path:
         "running_score": {
             str(m): {"mean": float(mean[m - 1]), "std": float(std[m - 1])} for m in marks
         },
+        "algo": cfg.algo,
         "trainer": cfg.trainer,
         "seeds_per_task": cfg.seeds_per_task,
         "steps_per_second_per_run": [r["steps_per_second"] for r in runs],

@@ -69,7 +69,7 @@ from typing import Any
 import numpy as np
 
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
-from controllers.online import run_online
+from controllers.online import load_saved_agent, run_online
 from controllers.plant_models import backup_lqr, model_plant
 from controllers.proposers import (
     batch_policy,
@@ -335,8 +335,6 @@ def _without_agent(cfg: OnlineRobustConfig) -> Path:
 
 def main(config: OnlineRobustConfig | None = None) -> Path:
     """Run (or resume) every arm; returns the results folder."""
-    from controllers.ppo import CISPPO
-
     cfg = config or OnlineRobustConfig()
     t_start = time.perf_counter()
     rp = resolve_plant(cfg.plant)
@@ -353,7 +351,7 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
             f"--out {Path(cfg.out) / 'robust'}{plant_opt}` or give --agent PATH"
         )
     else:
-        offline = CISPPO.load(cfg.agent_folder, spec)
+        offline = load_saved_agent(cfg.agent_folder, spec)
     learning = learns(offline)
     sup_cfg = supervisor_settings(cfg.supervisor, learning)
     folder = cfg.folder
