@@ -413,7 +413,7 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
             )
 
         if by_name:  # every arm starts from a fresh controller, as from the same offline agent
-            proposer = offline if not arms else make_controller(cfg.controller, rp, rcis)
+            proposer = make_controller(cfg.controller, rp, rcis)
             who = controller_identity(cfg.controller)
         else:
             proposer, who = None, {"agent": offline.parameters_digest()}

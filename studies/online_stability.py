@@ -288,12 +288,16 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
         chunk=cfg.chunk,
         desc=STUDY,
         plant=rp,
-        controller=offline if by_name else None,
+        # a controller that learns starts afresh, so `offline` stays the one before learning
+        controller=(make_controller(cfg.controller, rp, cis) if learning else offline)
+        if by_name
+        else None,
     )
     t_online = time.perf_counter() - t0
     f_re = None
     if learning:
-        retrained.save(folder / "retrained-agent")
+        if callable(getattr(retrained, "save", None)):
+            retrained.save(folder / "retrained-agent")
         f_re = failure_rate(batch_policy(retrained), test_plant, R, x_test, cfg.episode_steps)
 
     keys = row_keys(rp.spec)
