@@ -13,6 +13,10 @@ seeds of one mode together per process; ``"sb3"``: one process per run), as in
 stopped (``tests/controllers/test_training.py``); where the preset's time goes is in
 ``docs/results.md``.
 
+``algo`` trains both modes with SAC or TD3 instead of PPO (:mod:`controllers.offpolicy`, the
+``sb3`` trainer): the same with/without-CIS table for that algorithm, in
+``<out>/sampling-efficiency/<preset>/<algo>/``.
+
 Outputs in ``<out>/sampling-efficiency/<preset>/``: ``results.json`` (config, seeds, every
 per-run failure rate, the table), ``failure_rates.csv`` (per run, mode and size),
 ``table_3.csv`` (mean ± std per size), ``failure_vs_episodes.png``, ``test_states.csv``, ``runs/``
@@ -31,7 +35,15 @@ import numpy as np
 
 from controllers.evaluation import EvalConfig, prepare_test_states
 from controllers.ppo_config import PPOConfig
-from controllers.training import TRAINERS, check_trainer, plan_run, plant_args, run_trainings
+from controllers.training import (
+    ALGOS,
+    TRAINERS,
+    check_algo,
+    check_trainer,
+    plan_run,
+    plant_args,
+    run_trainings,
+)
 from plantsim.config import ConfigError, to_dict
 from plantsim.env_config import EnvConfig
 from plantsim.io import seal, write_csv_atomic, write_json_atomic
@@ -66,6 +78,11 @@ class SamplingEfficiencyConfig:
     """Run ``i`` of either mode uses seed ``seed + i`` (paired comparison)."""
     checkpoints: tuple[int, ...] = (10_000, 20_000, 30_000, 40_000, 50_000)
     """Dataset sizes (episodes) at which both agents are tested (paper Table 3)."""
+    algo: str = field(default="ppo", metadata={"choices": ALGOS})
+    """The RL algorithm of both modes, SB3's own class on the same environment: ``ppo`` (the
+    paper's), ``sac`` or ``td3`` (:mod:`controllers.offpolicy`; ``trainer = "sb3"`` only, the
+    hyperparameters of ``ppo`` they share; no paper numbers beside them). Results of an algorithm
+    other than PPO go to ``<out>/sampling-efficiency/<preset>/<algo>/``."""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(episodes=50_000))
     """PPO hyperparameters; ``episodes`` must equal the last checkpoint."""
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -91,6 +108,7 @@ class SamplingEfficiencyConfig:
     def __post_init__(self) -> None:
         check_study_basics(self.preset, self.runs, self.seed, self.workers)
         check_trainer(self.trainer, self.seeds_per_task)
+        check_algo(self.algo, self.trainer)
         c = self.checkpoints
         if not c or any(k < 1 for k in c) or list(c) != sorted(set(c)):
             raise ConfigError(f"checkpoints must be increasing positive episode counts, got {c}")
@@ -112,8 +130,9 @@ class SamplingEfficiencyConfig:
 
     @property
     def folder(self) -> Path:
-        """Where this study's results go."""
-        return Path(self.out) / STUDY / self.preset
+        """Where this study's results go (an algorithm other than PPO: a sub-folder)."""
+        base = Path(self.out) / STUDY / self.preset
+        return base if self.algo == "ppo" else base / self.algo
 
     def env_for(self, mode: str) -> EnvConfig:
         """The training env of ``mode`` (``"with-cis"`` or ``"without-cis"``)."""
@@ -150,6 +169,7 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
                 "checkpoints": list(cfg.checkpoints),
                 "agent_dir": str(folder / "runs" / f"{key}-agent"),
                 **plant_args(cfg.plant),
+                **({} if cfg.algo == "ppo" else {"algo": cfg.algo}),
             }
             plans.append(plan_run(f"{mode}/", i + 1, s, args))
     done = run_trainings(plans, folder, cfg.trainer, cfg.seeds_per_task, cfg.workers, STUDY)
@@ -200,6 +220,7 @@ def main(config: SamplingEfficiencyConfig | None = None) -> Path:
         "set_sha256": set_digest,
         "test_states": test_path.name,
         "test_states_sha256": test_digest,
+        "algo": cfg.algo,
         "trainer": cfg.trainer,
         "seeds_per_task": cfg.seeds_per_task,
         "table": table,
@@ -262,12 +283,13 @@ def _plot(path: Path, cfg: SamplingEfficiencyConfig, rate: dict[str, np.ndarray]
             )
     pk = np.array(list(PAPER_TABLE_3))
     pv = np.array(list(PAPER_TABLE_3.values()))
-    if ks.max() >= pk.min():
+    if ks.max() >= pk.min() and cfg.algo == "ppo":  # the paper's numbers are PPO's
         ax.plot(pk, pv[:, 0], "s--", color="C0", mfc="none", label="paper, with CIS")
         ax.plot(pk, pv[:, 1], "s--", color="C3", mfc="none", label="paper, without CIS")
     ax.set_xlabel("training episodes (dataset size)")
     ax.set_ylabel("failure rate (%) on test states in R")
-    ax.set_title(f"Sampling efficiency ({cfg.preset} preset; paper Table 3)")
+    algo = "" if cfg.algo == "ppo" else f"{cfg.algo.upper()}, "
+    ax.set_title(f"Sampling efficiency ({algo}{cfg.preset} preset; paper Table 3)")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="center right")
@@ -284,9 +306,11 @@ def _print_table(results: dict[str, Any], cfg: SamplingEfficiencyConfig) -> None
     print(
         f"{'episodes':>9} {'with CIS':>15} {'without CIS':>15}   paper row (episodes: with/without)"
     )
-    paper = list(PAPER_TABLE_3.items())
+    paper = list(PAPER_TABLE_3.items()) if cfg.algo == "ppo" else []  # the paper's are PPO's
     for j, t in enumerate(results["table"]):
-        pr = f"{paper[j][0]:>6}: {paper[j][1][0]:5.2f} / {paper[j][1][1]:5.2f}" if j < 5 else ""
+        pr = ""
+        if j < len(paper):
+            pr = f"{paper[j][0]:>6}: {paper[j][1][0]:5.2f} / {paper[j][1][1]:5.2f}"
         print(
             f"{t['episodes']:>9} {t['with_cis_mean']:>7.2f} ± {t['with_cis_std']:<5.2f}"
             f" {t['without_cis_mean']:>7.2f} ± {t['without_cis_std']:<5.2f}   {pr}"

@@ -93,3 +93,33 @@ def test_sac_from_the_offline_study_runs_online_without_retraining(
     on = read_json(tmp_path / "online-stability" / "quick" / "results.json")
     assert on["controller"] == "agent" and on["learns"] is False
     assert on["online"]["episodes_left_R"] == 0 and on["online"]["updates"] == 0
+
+
+def test_sampling_efficiency_gives_the_with_without_cis_table_for_td3(tmp_path: Path) -> None:
+    from plantsim.io import write_json_atomic
+    from studies import sampling_efficiency
+    from studies.sampling_efficiency import SamplingEfficiencyConfig
+    from tests.standins import band_polytope
+
+    set_file = tmp_path / "band.json"
+    write_json_atomic(
+        set_file, {"plant": "cstr", "label": "test fixture", "polytope": band_polytope().to_dict()}
+    )
+    cfg = from_dict(
+        SamplingEfficiencyConfig,
+        {"preset": "custom-tiny", "runs": 1, "checkpoints": [10, 20], "algo": "td3",
+         "trainer": "sb3", "workers": 1,
+         "ppo": {"episodes": 20, "n_envs": 2, "episode_steps": 20, "batch_size": 32},
+         "env": {"episode_steps": 20},
+         "evaluation": {"n_states": 10, "batch": 10, "seed": 1, "episode_steps": 20},
+         "set_file": str(set_file), "out": str(tmp_path)},
+    )  # fmt: skip
+    folder = sampling_efficiency.main(cfg)
+    assert folder == tmp_path / "sampling-efficiency" / "custom-tiny" / "td3"
+    res = read_json(folder / "results.json")
+    assert res["algo"] == "td3" and [t["episodes"] for t in res["table"]] == [10, 20]
+    for mode in ("with-cis", "without-cis"):
+        agent = folder / "runs" / mode / "run-01-agent"
+        assert read_json(agent / "agent.json")["algo"] == "td3"
+    with pytest.raises(ConfigError, match="trainer 'sb3' only"):
+        from_dict(SamplingEfficiencyConfig, {"algo": "sac"})
