@@ -6,12 +6,12 @@ VENV   := .venv
 VPY    := $(VENV)/bin/python
 STAMP  := $(VENV)/.plantsim-installed
 FMU    := build/fmu/CSTR.fmu
-# FMUs generated from plant definitions (fmu/codegen.py + fmu/generic/plant_fmu.c); the Van de
-# Vusse one only once its definition exists.
+# The CSTR generated from its definition (plantsim/fmu_codegen.py + fmu/generic/plant_fmu.c), an
+# oracle beside the hand-written one. Every other plant's FMU, build/fmu/<name>.fmu, is generated
+# by the commands themselves when missing or older than its definition (plantsim/fmu_build.py).
 GEN_FMU := build/fmu/CSTR_generated.fmu
-VDV_FMU := $(if $(wildcard plantsim/plants/van_de_vusse.py),build/fmu/van_de_vusse.fmu)
-GEN_DEPS := $(STAMP) fmu/build.py fmu/codegen.py fmu/generic/plant_fmu.c fmu/common/dopri54.h \
-	$(wildcard plantsim/plants/*.py)
+GEN_DEPS := $(STAMP) fmu/build.py plantsim/fmu_build.py plantsim/fmu_codegen.py \
+	fmu/generic/plant_fmu.c fmu/common/dopri54.h $(wildcard plantsim/plants/*.py)
 
 .PHONY: demo test fmu fmu-pythonfmu bench lint venv clean
 
@@ -22,14 +22,11 @@ $(STAMP): pyproject.toml $(wildcard plantsim/*.c controllers/*.c controllers/*.h
 	$(VPY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
 
-$(FMU): $(STAMP) fmu/build.py fmu/cstr/cstr.c fmu/cstr/modelDescription.xml fmu/common/dopri54.h
+$(FMU): $(STAMP) fmu/build.py plantsim/fmu_build.py fmu/cstr/cstr.c fmu/cstr/modelDescription.xml fmu/common/dopri54.h
 	$(VPY) fmu/build.py --out $(FMU)
 
 $(GEN_FMU): $(GEN_DEPS)
 	$(VPY) fmu/build.py --plant cstr --out $(GEN_FMU)
-
-build/fmu/van_de_vusse.fmu: $(GEN_DEPS)
-	$(VPY) fmu/build.py --plant van_de_vusse --out $@
 
 # the Van de Vusse plant as a foreign FMU, written with PythonFMU (fmu/pythonfmu/; needs the
 # `byo` extra, which `dev` includes; the build takes under a second)
@@ -39,7 +36,7 @@ $(PYFMU): $(STAMP) fmu/pythonfmu/build.py fmu/pythonfmu/van_de_vusse_pythonfmu.p
 
 fmu-pythonfmu: $(PYFMU)
 
-fmu: $(FMU) $(GEN_FMU) $(VDV_FMU) $(PYFMU)
+fmu: $(FMU) $(GEN_FMU) $(PYFMU)
 
 # run-all runs, in dependency order and independent ones side by side (one per core; JOBS=N to
 # change, JOBS=1 one after another): sets compute --robust; the quick presets of offline-training,

@@ -22,8 +22,9 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 
 @pytest.fixture(scope="session", autouse=True)
 def cstr_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Build fmu/cstr (and the generated Van de Vusse FMU) into a temporary folder; point
-    PLANTSIM_CSTR_FMU and PLANTSIM_FMU_DIR at them for all tests."""
+    """Build fmu/cstr into a temporary folder and point PLANTSIM_CSTR_FMU at it; point
+    PLANTSIM_FMU_DIR at that folder too, where the other plants' FMUs are generated from their
+    definitions on first use (plantsim.fmu_build.plant_fmu)."""
     out = tmp_path_factory.mktemp("fmu") / "CSTR.fmu"
     subprocess.run(
         [sys.executable, str(ROOT / "fmu" / "build.py"), "--out", str(out)],
@@ -31,12 +32,6 @@ def cstr_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
         capture_output=True,
         text=True,
     )
-    # the plants generated from their definitions (plantsim.plants), for PLANTSIM_FMU_DIR
-    subprocess.run(
-        [sys.executable, str(ROOT / "fmu" / "build.py"), "--plant", "van_de_vusse",
-         "--out", str(out.parent / "van_de_vusse.fmu")],
-        check=True, capture_output=True, text=True,
-    )  # fmt: skip
     saved = {k: os.environ.get(k) for k in ("PLANTSIM_CSTR_FMU", "PLANTSIM_FMU_DIR")}
     os.environ["PLANTSIM_CSTR_FMU"] = str(out)
     os.environ["PLANTSIM_FMU_DIR"] = str(out.parent)

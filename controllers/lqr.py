@@ -13,13 +13,12 @@ invariant sets (``plantsim.invariance``) give the guarantees.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from plantsim.config import ConfigError
-from plantsim.spec import PlantSpec
 
 if TYPE_CHECKING:
     from plantsim.model import CasadiModel
@@ -108,16 +107,30 @@ class LQRController:
         return np.clip(self.u_s - self.K @ (xa - self.x_s), self._lo, self._hi)
 
 
-def default_lqr_config(spec: PlantSpec) -> LQRConfig:
-    """The LQR settings for a plant: the CSTR's :class:`LQRConfig` defaults, or for another plant
-    Bryson weights of 10% of X's widths and a sixth of U's, regulating to the steady state with
-    every input at the centre of U (check that it lies in X: :class:`LQRController` does not)."""
-    if spec.name == "cstr":
-        return LQRConfig()
+def default_lqr_config(plant: Any) -> LQRConfig:
+    """The LQR settings of a plant (a :class:`~plantsim.plants.PlantDefinition`, or a spec: the
+    registered definition of that name), from its
+    :class:`~plantsim.plants.defaults.PlantDefaults`; what they leave out: Bryson weights of 10%
+    of X's widths and a sixth of U's, regulating to the steady state with every input at the
+    centre of U (check that it lies in X: :class:`LQRController` does not).
+
+    Example:
+        >>> from plantsim.cstr import CSTR_SPEC
+        >>> default_lqr_config(CSTR_SPEC) == LQRConfig()
+        True
+    """
+    from plantsim.plants import PlantDefinition, available_plants, get_plant
+
+    if isinstance(plant, PlantDefinition):
+        defn: PlantDefinition | None = plant
+        spec = plant.spec
+    else:
+        spec = plant
+        defn = get_plant(spec.name) if spec.name in available_plants() else None
+    d = defn.defaults if defn is not None and defn.spec.name == spec.name else None
     return LQRConfig(
-        state_scale=tuple(float(v) for v in 0.1 * spec.X.width),
-        input_scale=tuple(float(v) for v in spec.U.width / 6.0),
-        operating_point=tuple(
-            (n, float(v)) for n, v in zip(spec.input_names, spec.U.center, strict=True)
-        ),
+        state_scale=(d and d.lqr_state_scale) or tuple(float(v) for v in 0.1 * spec.X.width),
+        input_scale=(d and d.lqr_input_scale) or tuple(float(v) for v in spec.U.width / 6.0),
+        operating_point=(d and d.lqr_operating_point)
+        or tuple((n, float(v)) for n, v in zip(spec.input_names, spec.U.center, strict=True)),
     )

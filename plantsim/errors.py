@@ -10,7 +10,8 @@ also has the builtin base its kind of failure calls for, so ``except ValueError`
   :class:`OutsideBoxError`, :class:`OutsideSetError`), :class:`ConfigError` (with
   :class:`ObjectiveError`), :class:`CorruptFileError` (with :class:`SetCertificateError`),
   :class:`PolytopeError` (with :class:`EmptySetError`), :class:`SetMismatchError`,
-  :class:`BindingError`, :class:`PlantError`, :class:`IntervalError`, :class:`TaskStateError`;
+  :class:`BindingError`, :class:`PlantError`, :class:`IntervalError`, :class:`TaskStateError`,
+  :class:`CodegenError`, :class:`FMUMismatchError`;
 * ``FileNotFoundError``: :class:`MissingFileError`;
 * ``RuntimeError``: a computation that failed — :class:`FMUError`, :class:`ModelError`,
   :class:`ModelEvaluationError`, :class:`SteadyStateError`, :class:`ReferenceSolverError`,
@@ -33,10 +34,12 @@ from __future__ import annotations
 __all__ = [
     "PlantsimError",
     "BindingError",
+    "CodegenError",
     "ConfigError",
     "CorruptFileError",
     "EmptySetError",
     "FMUError",
+    "FMUMismatchError",
     "FolderLockedError",
     "GeneratedCodeError",
     "IntervalError",
@@ -172,6 +175,22 @@ class TaskStateError(PlantsimError, ValueError):
     """A saved task state is malformed, foreign or not what the task expects (it is ignored).
 
     Raised by ``plantsim.sweep``.
+    """
+
+
+class CodegenError(PlantsimError, ValueError):
+    """A plant definition cannot be turned into an FMU (bad name, size or value); says which.
+
+    Raised by ``plantsim.fmu_codegen`` and ``plantsim.fmu_build``.
+    """
+
+
+class FMUMismatchError(PlantsimError, ValueError):
+    """The FMU does not play the plant it is named for: a variable is missing or of the wrong
+    causality, a parameter's unit differs, or its steps disagree with the definition's model
+    (the message names what differs).
+
+    Raised by ``plantsim.fmu_check``.
     """
 
 

@@ -88,18 +88,20 @@ def software_provenance() -> dict[str, Any]:
     return {"versions": versions, "native": native.status()}
 
 
-_REPO = Path(__file__).resolve().parent.parent
-
-
 @dataclass(frozen=True)
 class PlantConfig:
     """The plant a command runs on.
 
     Attributes:
-        name: a registered plant (``plantsim.plants.available_plants()``), e.g. ``"cstr"``.
-        fmu: the FMU that plays it; empty: the plant's own build, ``build/fmu/<name>.fmu``
-            (the folder ``$PLANTSIM_FMU_DIR`` if set; ``$PLANTSIM_CSTR_FMU`` or
-            ``build/fmu/CSTR.fmu`` for the CSTR). A relative path is taken from the project root.
+        name: a registered plant (``plantsim.plants.available_plants()``), e.g. ``"cstr"``, or
+            a route to one of your own (:mod:`plantsim.plants.routes`): ``path/to/my_plant.py``
+            (stored as an absolute path, so every worker process loads the same file),
+            ``package.module:NAME`` or an installed ``plantsim.plants`` entry point.
+        fmu: the FMU that plays it; empty: the plant's default (``PlantDefaults.fmu``:
+            ``$PLANTSIM_CSTR_FMU`` or ``build/fmu/CSTR.fmu`` for the CSTR), else the FMU
+            generated from its definition, ``build/fmu/<name>.fmu`` (the folder
+            ``$PLANTSIM_FMU_DIR`` if set), built when missing or older than the definition. A
+            relative path is taken from the current folder, then the project root.
         parameters: overrides by parameter name, applied to the FMU at every reset and to the
             model; every other parameter comes from the FMU's start values.
         binding: how the plant's names map onto a foreign FMU (:mod:`plantsim.binding`): a
@@ -115,6 +117,9 @@ class PlantConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"plant name must be a non-empty string, got {self.name!r}")
+        from plantsim.plants.routes import absolute_file_route
+
+        object.__setattr__(self, "name", absolute_file_route(self.name))
         params = dict(self.parameters or {})
         for k, v in params.items():
             try:
@@ -145,8 +150,11 @@ class PlantConfig:
 
     @property
     def label(self) -> str:
-        """A readable folder name: ``cstr``, ``cstr-UA40000``, ``van_de_vusse-myplant.fmu``..."""
-        parts = [self.name]
+        """A readable folder name: ``cstr``, ``cstr-UA40000``, ``van_de_vusse-myplant.fmu``...
+        (a plant given by a route is named by its definition's name)."""
+        from plantsim.plants import get_plant
+
+        parts = [self.name if self.name.isidentifier() else get_plant(self.name).name]
         parts += [f"{k}{v:g}" for k, v in sorted(self.parameters.items())]
         if self.fmu:
             parts.append(Path(self.fmu).name)
@@ -176,22 +184,15 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def _default_fmu(name: str) -> Path:
-    if name == "cstr":
-        from plantsim.fmu_plant import cstr_fmu_path
+def _default_fmu(defn: Any) -> Path:
+    """The FMU that plays ``defn`` when none is named: its ``defaults.fmu`` (the CSTR's
+    hand-written one), else the FMU generated from it, built on demand
+    (:func:`plantsim.fmu_build.plant_fmu`)."""
+    if defn.defaults.fmu is not None:
+        return Path(defn.defaults.fmu())
+    from plantsim.fmu_build import plant_fmu
 
-        return cstr_fmu_path()
-    from plantsim.plants import get_plant
-
-    defn = get_plant(name)
-    folder = Path(os.environ.get("PLANTSIM_FMU_DIR") or _REPO / "build" / "fmu")
-    path = folder / f"{defn.name}.fmu"
-    if not path.exists():
-        raise FileNotFoundError(
-            f"no FMU for plant {name!r} at {path}; build it with `make fmu` (or "
-            f"`python fmu/build.py --plant {name} --out {path}`), or name one with --fmu"
-        )
-    return path
+    return plant_fmu(defn)
 
 
 def _resolve_path(text: str, what: str = "file") -> Path:
@@ -231,23 +232,37 @@ def _fmu_variables(path: Path) -> _FMUVariables:
 
 
 class ResolvedPlant:
-    """A :class:`PlantConfig` made concrete: definition with the FMU's parameters, FMU, hashes."""
+    """A :class:`PlantConfig` made concrete: definition with the FMU's parameters, FMU, hashes.
 
-    def __init__(self, config: PlantConfig) -> None:
+    Before anything else uses it, the FMU is verified against the definition
+    (:func:`plantsim.fmu_check.verify_fmu`: variables, parameter units, a few one-step
+    transitions), and an override outside its parameter's declared range is refused by name
+    (``verify=False`` skips the FMU check, for tools that only read the FMU's description).
+
+    Raises:
+        ConfigError: an unknown parameter, or an override outside its range.
+        FMUMismatchError: the FMU does not play this plant (the message names what differs).
+    """
+
+    def __init__(self, config: PlantConfig, *, verify: bool = True) -> None:
         from plantsim.plants import get_plant
 
         self.config = config
         base = get_plant(config.name)
+        self.base = base
         names = [p.name for p in base.parameters]
         unknown = sorted(set(config.parameters) - set(names))
         if unknown:
             raise ConfigError(
-                f"plant {config.name!r} has no parameter {', '.join(unknown)}; "
+                f"plant {base.name!r} has no parameter {', '.join(unknown)}; "
                 f"its parameters are: {', '.join(names)}"
             )
-        self.fmu_path = (
-            _resolve_path(config.fmu, "FMU file") if config.fmu else _default_fmu(config.name)
-        )
+        for p in base.parameters:  # out-of-range overrides fail here, by name, before any work
+            if p.name in config.parameters and p.range_problem(config.parameters[p.name]):
+                raise ConfigError(
+                    f"plant {base.name!r}: {p.range_problem(config.parameters[p.name])}"
+                )
+        self.fmu_path = _resolve_path(config.fmu, "FMU file") if config.fmu else _default_fmu(base)
         if not self.fmu_path.exists():
             raise FileNotFoundError(f"FMU file {self.fmu_path} does not exist")
         fmu = _fmu_variables(self.fmu_path)
@@ -308,11 +323,15 @@ class ResolvedPlant:
         self.fmu_overrides = overrides
         self.definition = base.with_parameters(**values)
         self.spec = self.definition.spec
+        if verify:
+            from plantsim.fmu_check import verify_fmu
+
+            verify_fmu(self)
 
     @property
     def name(self) -> str:
-        """The plant's registered name."""
-        return self.config.name
+        """The plant's registered name (the definition's, also for a plant given by a route)."""
+        return self.base.name
 
     @cached_property
     def fmu_sha256(self) -> str:
@@ -342,18 +361,13 @@ class ResolvedPlant:
         return self.definition.casadi_model(**tolerances)
 
     def enclosure_model(self) -> Any:
-        """The model the invariant-set computation uses (sound interval Jacobians).
-
-        For the CSTR this is the hand-derived :class:`~plantsim.invariance.CSTREnclosureModel`
-        (exact Jacobian ranges; the set files of earlier versions stay valid); for any other
-        plant the definition's automatically derived one.
+        """The model the invariant-set computation uses (sound interval Jacobians): the
+        plant's ``defaults.set_model`` (the CSTR's hand-derived
+        :class:`~plantsim.invariance.CSTREnclosureModel`, exact Jacobian ranges) with these
+        parameters, else the definition's automatically derived one.
         """
-        if self.config.name == "cstr":
-            from plantsim.cstr import CSTRParameters
-            from plantsim.invariance import CSTREnclosureModel
-
-            return CSTREnclosureModel(CSTRParameters(**self.parameters), self.spec)
-        return self.definition.enclosure_model()
+        make = self.definition.defaults.set_model
+        return make(self.definition) if make is not None else self.definition.enclosure_model()
 
     def provenance(self) -> dict[str, Any]:
         """What every result file records about the plant (JSON-ready), and under
@@ -479,5 +493,5 @@ def check_set_for(
             f"{path} does not fit plant {plant.name!r} ({plant.fmu_path.name}): "
             + "; ".join(problems)
             + f". Compute one with `plantsim sets compute{flag}"
-            + f" --plant {plant.name}` (and the same --param/--fmu options)"
+            + f" --plant {plant.config.name}` (and the same --param/--fmu options)"
         )

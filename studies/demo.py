@@ -68,15 +68,19 @@ class DemoConfig:
             raise ConfigError(f"DemoConfig.steps must be at least 1, got {self.steps}")
 
 
-CSTR_INITIAL_STATES = ((0.30, 354.0), (0.45, 346.0), (0.65, 351.0), (0.25, 349.0), (0.70, 345.5))
-"""The CSTR demo's initial states (c_A mol/L, T K): spread over X, two outside the CIS."""
+def default_initial_states(plant: Any) -> tuple[tuple[float, ...], ...]:
+    """The demo's initial states of a plant (a :class:`~plantsim.plants.PlantDefinition`, or a
+    spec: the registered definition of that name): its ``defaults.initial_states``, else X's
+    centre and four points towards its corners (30% of the way)."""
+    from plantsim.plants import PlantDefinition, available_plants, get_plant
 
-
-def default_initial_states(spec: PlantSpec) -> tuple[tuple[float, ...], ...]:
-    """The CSTR's five states, or for another plant X's centre and four points towards its
-    corners (30% of the way)."""
-    if spec.name == "cstr":
-        return CSTR_INITIAL_STATES
+    spec = plant.spec if isinstance(plant, PlantDefinition) else plant
+    if isinstance(plant, PlantDefinition):
+        defn: PlantDefinition | None = plant
+    else:
+        defn = get_plant(spec.name) if spec.name in available_plants() else None
+    if defn is not None and defn.defaults.initial_states:
+        return defn.defaults.initial_states
     c, h = spec.X.center, 0.5 * spec.X.width
     signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=np.float64)
     pts = [c] + [c + 0.6 * h * np.resize(sg, spec.n_x) for sg in signs]
@@ -99,15 +103,15 @@ def main(config: DemoConfig | None = None) -> Path:
     from controllers.lqr import LQRController, default_lqr_config
     from studies.plots import plot_state_space, plot_time_series
 
-    lqr = LQRController(model, cfg.lqr or default_lqr_config(spec))
+    lqr = LQRController(model, cfg.lqr or default_lqr_config(rp.definition))
     if not spec.X.contains(lqr.x_s):
         raise ConfigError(
             f"the LQR's operating point {lqr.x_s.tolist()} is outside X; set lqr.operating_point"
         )
     plant = rp.plant()
-    starts = cfg.initial_states or default_initial_states(spec)
+    starts = cfg.initial_states or default_initial_states(rp.definition)
     runs: list[Trajectory] = [run_closed_loop(plant, lqr, x0, cfg.steps) for x0 in starts]
-    what = "CSTR" if spec.name == "cstr" else spec.name
+    what = rp.definition.defaults.title or rp.name
     save_trajectories_csv(out / "trajectories.csv", runs)
     save_trajectories_npz(out / "trajectories.npz", runs)
     plot_state_space(

@@ -5,8 +5,11 @@ A plant is its spec, its named parameters and one right-hand side
 :mod:`plantsim.plants.equations`); numpy and CasADi forms, Jacobians, a
 :class:`plantsim.model.CasadiModel` and an enclosure model with automatically derived interval
 Jacobian bounds (for invariant sets) all come from that one function
-(:mod:`plantsim.plants.derived`, :mod:`plantsim.plants.intervals`). Built in: ``"cstr"`` (the
-paper's CSTR) and ``"van_de_vusse"`` (the isothermal Van de Vusse reactor).
+(:mod:`plantsim.plants.derived`, :mod:`plantsim.plants.intervals`); the commands' per-plant
+defaults come with it (:class:`PlantDefaults`). Built in: every module-level definition of a
+module in this package (:func:`plantsim.plants.routes.builtin_definitions`) — ``"cstr"`` (the
+paper's CSTR) and ``"van_de_vusse"`` (the isothermal Van de Vusse reactor); a new built-in plant
+is one new file here.
 
 Define your own plant — here a tank draining through an orifice,
 ``dh/dt = (q + w - k sqrt(h)) / A``:
@@ -38,16 +41,21 @@ Define your own plant — here a tank draining through an orifice,
     >>> unregister_plant("tank")
 
 Registry: :func:`get_plant`, :func:`register_plant`, :func:`available_plants`,
-:func:`unregister_plant`; an unknown name raises :class:`PlantError` listing the available ones.
+:func:`unregister_plant`. :func:`get_plant` also takes the routes of :mod:`plantsim.plants.routes`
+(``path/to/my_plant.py``, ``package.module:NAME``, an installed ``plantsim.plants`` entry point),
+loading and registering the plant on first use; an unknown name raises :class:`PlantError`
+listing the available plants and the three routes.
 """
 
 from __future__ import annotations
 
 from plantsim.plants.base import Parameter, PlantDefinition, PlantError
 from plantsim.plants.cstr import CSTR
+from plantsim.plants.defaults import PlantDefaults
 from plantsim.plants.derived import DerivedEnclosureModel
 from plantsim.plants.equations import CASADI_MATH, NUMPY_MATH, ParameterValues
 from plantsim.plants.intervals import IntervalError, IntervalFunction
+from plantsim.plants.routes import ROUTES_HELP, builtin_definitions, entry_point_names, load_route
 from plantsim.plants.van_de_vusse import VAN_DE_VUSSE
 
 __all__ = [
@@ -59,6 +67,7 @@ __all__ = [
     "NUMPY_MATH",
     "Parameter",
     "ParameterValues",
+    "PlantDefaults",
     "PlantDefinition",
     "PlantError",
     "VAN_DE_VUSSE",
@@ -68,27 +77,43 @@ __all__ = [
     "unregister_plant",
 ]
 
-_BUILTIN: dict[str, PlantDefinition] = {CSTR.name: CSTR, VAN_DE_VUSSE.name: VAN_DE_VUSSE}
+_BUILTIN: dict[str, PlantDefinition] = {d.name: d for d in builtin_definitions()}
 _REGISTRY: dict[str, PlantDefinition] = dict(_BUILTIN)
+_ROUTES: dict[str, PlantDefinition] = {}  # route text -> the definition it loaded
 
 
 def available_plants() -> tuple[str, ...]:
-    """Names of the registered plants, sorted."""
-    return tuple(sorted(_REGISTRY))
+    """Names of the registered plants and of the installed packages' ones (entry points),
+    sorted."""
+    return tuple(sorted(set(_REGISTRY) | set(entry_point_names())))
+
+
+def _unknown(name: object) -> PlantError:
+    return PlantError(
+        f"unknown plant {name!r}; available: {', '.join(available_plants())}; {ROUTES_HELP}"
+    )
 
 
 def get_plant(name: str) -> PlantDefinition:
-    """The registered plant called ``name``.
+    """The plant ``name`` names: a registered plant, or a route of :mod:`plantsim.plants.routes`
+    (a ``.py`` file, ``package.module:NAME``, an entry point), loaded and registered under the
+    definition's own name on first use.
 
     Raises:
-        PlantError: no such plant (the message lists the available ones).
+        PlantError: no such plant (the message lists the available ones and the routes), or the
+            route's file or module fails to load or clashes with a registered plant.
     """
-    try:
-        return _REGISTRY[name]
-    except (KeyError, TypeError):
-        raise PlantError(
-            f"unknown plant {name!r}; available: {', '.join(available_plants())}"
-        ) from None
+    if not isinstance(name, str):
+        raise _unknown(name)
+    defn = _REGISTRY.get(name) or _ROUTES.get(name)
+    if defn is not None:
+        return defn
+    defn = load_route(name)
+    if defn is None:
+        raise _unknown(name)
+    register_plant(defn)
+    _ROUTES[name] = defn
+    return defn
 
 
 def register_plant(defn: PlantDefinition, *, replace: bool = False) -> None:
@@ -121,5 +146,7 @@ def unregister_plant(name: str) -> None:
     if name in _BUILTIN:
         raise PlantError(f"plant {name!r} is built in and cannot be removed")
     if name not in _REGISTRY:
-        raise PlantError(f"unknown plant {name!r}; available: {', '.join(available_plants())}")
+        raise _unknown(name)
+    for route in [r for r, d in _ROUTES.items() if d is _REGISTRY[name]]:
+        del _ROUTES[route]
     del _REGISTRY[name]

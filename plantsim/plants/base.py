@@ -56,6 +56,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from plantsim.errors import PlantError
 from plantsim.plants import derived
+from plantsim.plants.defaults import PlantDefaults
 from plantsim.plants.derived import (
     DefinitionEconomic,
     DerivedEnclosureModel,
@@ -83,12 +84,31 @@ class Parameter:
         value: its value (finite float).
         unit: its unit (e.g. ``"J/(min K)"``; ``"-"`` if dimensionless).
         doc: what it is.
+        low: the smallest physical value (None: unbounded below); with ``low_open`` the value
+            must exceed it (``UA > 0``), else it may equal it (``c_Af >= 0``).
+        high: the largest physical value (None: unbounded above); ``high_open`` likewise.
+        low_open: whether ``low`` itself is excluded.
+        high_open: whether ``high`` itself is excluded.
+
+    Raises:
+        PlantError: a bad name, a non-finite value, or a value outside the declared range
+            (:meth:`range_problem` says which).
+
+    Example:
+        >>> Parameter("UA", 5e4, "J/(min K)", low=0.0, low_open=True).range_text()
+        'UA > 0'
+        >>> Parameter("UA", 5e4, "J/(min K)", low=0.0, low_open=True).range_problem(-5.0)
+        'UA = -5 is outside its physical range UA > 0 (J/(min K))'
     """
 
     name: str
     value: float
     unit: str
     doc: str = ""
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.name, str) and self.name.isidentifier()):
@@ -104,10 +124,52 @@ class Parameter:
         if not math.isfinite(v):
             raise PlantError(f"parameter {self.name}: value {v} must be finite")
         object.__setattr__(self, "value", v)
+        for side in ("low", "high"):
+            b = getattr(self, side)
+            if b is not None:
+                try:
+                    object.__setattr__(self, side, float(b))
+                except (TypeError, ValueError):
+                    raise PlantError(
+                        f"parameter {self.name}: {side} {b!r} is not a number"
+                    ) from None
+        if self.low is not None and self.high is not None and self.low > self.high:
+            raise PlantError(f"parameter {self.name}: low {self.low} > high {self.high}")
+        problem = self.range_problem(v)
+        if problem:
+            raise PlantError(problem)
+
+    def range_text(self) -> str:
+        """The declared range in words (``"UA > 0"``, ``"0 <= x <= 1"``; ``""``: none)."""
+        lo = "" if self.low is None else f"{self.low:g} {'<' if self.low_open else '<='} "
+        hi = "" if self.high is None else f" {'<' if self.high_open else '<='} {self.high:g}"
+        if not lo and not hi:
+            return ""
+        if not lo:  # only an upper bound: "x <= 1"
+            return f"{self.name}{hi}"
+        if not hi:  # only a lower bound, written "x > 0"
+            return f"{self.name} {'>' if self.low_open else '>='} {self.low:g}"
+        return f"{lo}{self.name}{hi}"
+
+    def range_problem(self, value: float) -> str:
+        """Why ``value`` is outside the declared range (one line), or ``""`` if it is inside."""
+        v = float(value)
+        below = self.low is not None and (v <= self.low if self.low_open else v < self.low)
+        above = self.high is not None and (v >= self.high if self.high_open else v > self.high)
+        if not (below or above or math.isnan(v)):
+            return ""
+        return (
+            f"{self.name} = {v:g} is outside its physical range {self.range_text()} ({self.unit})"
+        )
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form."""
-        return {"name": self.name, "value": self.value, "unit": self.unit, "doc": self.doc}
+        """JSON-ready form (with ``range`` if one is declared)."""
+        d: dict[str, Any] = {
+            "name": self.name, "value": self.value, "unit": self.unit, "doc": self.doc,
+        }  # fmt: skip
+        if self.range_text():
+            d["range"] = self.range_text()
+        return d
 
 
 @dataclass(frozen=True)
@@ -209,6 +271,9 @@ class PlantDefinition:
         economic: the economic stage cost (:class:`EconomicCost`) of the economic objectives
             and of ``L_e``; None: the plant has none (the objectives study then refuses to run).
         zone: the operating zone (:class:`ZoneSpec`) of the zone objectives; None: none.
+        defaults: the commands' per-plant defaults
+            (:class:`~plantsim.plants.defaults.PlantDefaults`: LQR weights and operating point,
+            demo initial states, default FMU, set model).
 
     Raises:
         PlantError: empty name, duplicate parameter names, or ``rhs`` fails on CasADi symbols
@@ -224,6 +289,7 @@ class PlantDefinition:
     set_settings: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False)
     economic: EconomicCost | None = field(default=None, compare=False)
     zone: ZoneSpec | None = field(default=None, compare=False)
+    defaults: PlantDefaults = field(default_factory=PlantDefaults, compare=False)
     _cache: dict[Any, Any] = field(
         default_factory=dict, init=False, repr=False, compare=False, hash=False
     )
@@ -261,6 +327,11 @@ class PlantDefinition:
                     f"plant {self.name!r}: the zone has {len(self.zone.low)} bounds, the plant "
                     f"{self.spec.n_x} states {self.spec.state_names}"
                 )
+        if not isinstance(self.defaults, PlantDefaults):
+            raise PlantError(
+                f"plant {self.name!r}: defaults must be a PlantDefaults, got {self.defaults!r}"
+            )
+        self.defaults.check(self.spec)
         derived.symbolic(self)  # trace once now: a broken rhs fails at definition, not at first use
         if self.economic is not None:
             derived.economic_symbolic(self)  # likewise a broken economic cost
@@ -294,8 +365,8 @@ class PlantDefinition:
         """A copy with some parameter values replaced (``defn.with_parameters(UA=4e4)``).
 
         Raises:
-            PlantError: an unknown parameter name (the message lists the valid ones) or a
-                non-finite value.
+            PlantError: an unknown parameter name (the message lists the valid ones), a
+                non-finite value or one outside the parameter's declared range.
         """
         valid = self.parameter_names
         unknown = [k for k in overrides if k not in valid]

@@ -20,12 +20,25 @@ Example:
 from __future__ import annotations
 
 from dataclasses import fields
+from pathlib import Path
 from typing import Any
 
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
 from plantsim.plants.base import EconomicCost, Parameter, PlantDefinition, ZoneSpec
+from plantsim.plants.defaults import PlantDefaults
 
-__all__ = ["CSTR", "cstr_definition_economic", "cstr_definition_rhs", "cstr_parameters"]
+__all__ = [
+    "CSTR",
+    "CSTR_INITIAL_STATES",
+    "LQR_INPUT_SCALE",
+    "LQR_OPERATING_POINT",
+    "LQR_STATE_SCALE",
+    "cstr_definition_economic",
+    "cstr_definition_rhs",
+    "cstr_fmu",
+    "cstr_parameters",
+    "cstr_set_model",
+]
 
 _UNITS_DOCS = {
     "q": ("L/min", "feed and outlet flow rate"),
@@ -39,6 +52,27 @@ _UNITS_DOCS = {
     "cAf": ("mol/L", "nominal feed concentration; the disturbance w1 adds to it"),
     "Tf": ("K", "nominal feed temperature; the disturbance w2 adds to it"),
 }
+_POSITIVE = {"low": 0.0, "low_open": True}
+_RANGES: dict[str, dict[str, Any]] = {  # physical ranges; -dH may take either sign
+    "q": _POSITIVE,
+    "V": _POSITIVE,
+    "k0": _POSITIVE,
+    "E_R": _POSITIVE,
+    "rho": _POSITIVE,
+    "cp": _POSITIVE,
+    "UA": _POSITIVE,
+    "cAf": {"low": 0.0},
+    "Tf": _POSITIVE,
+}
+
+LQR_STATE_SCALE = (0.05, 1.0)
+"""The CSTR's LQR: acceptable deviations of c_A (mol/L) and T (K) (Bryson weights)."""
+LQR_INPUT_SCALE = (5.0,)
+"""The CSTR's LQR: acceptable deviation of T_c (K)."""
+LQR_OPERATING_POINT = (("T", 350.0),)
+"""The CSTR's LQR regulates to the steady state at T = 350 K."""
+CSTR_INITIAL_STATES = ((0.30, 354.0), (0.45, 346.0), (0.65, 351.0), (0.25, 349.0), (0.70, 345.5))
+"""The CSTR demo's initial states (c_A mol/L, T K): spread over X, two outside the CIS."""
 
 
 def cstr_parameters(params: CSTRParameters | None = None) -> tuple[Parameter, ...]:
@@ -46,7 +80,7 @@ def cstr_parameters(params: CSTRParameters | None = None) -> tuple[Parameter, ..
     order (paper Table 1 by default)."""
     params = params or CSTRParameters()
     return tuple(
-        Parameter(f.name, getattr(params, f.name), *_UNITS_DOCS[f.name])
+        Parameter(f.name, getattr(params, f.name), *_UNITS_DOCS[f.name], **_RANGES.get(f.name, {}))
         for f in fields(CSTRParameters)
     )
 
@@ -62,6 +96,25 @@ def cstr_definition_rhs(x: Any, u: Any, w: Any, p: Any, m: Any) -> tuple[Any, An
         + p.UA / (p.V * p.rho * p.cp) * (Tc - T)
     )
     return d_cA, d_T
+
+
+def cstr_fmu() -> Path:
+    """The CSTR's own FMU, hand-written (:func:`plantsim.fmu_plant.cstr_fmu_path`:
+    ``$PLANTSIM_CSTR_FMU`` or ``build/fmu/CSTR.fmu``)."""
+    from plantsim.fmu_plant import cstr_fmu_path
+
+    return cstr_fmu_path()
+
+
+def cstr_set_model(definition: PlantDefinition) -> Any:
+    """The hand-derived :class:`~plantsim.invariance.CSTREnclosureModel` (exact Jacobian ranges)
+    with ``definition``'s parameter values: the CSTR's set model."""
+    from plantsim.cstr import CSTRParameters
+    from plantsim.invariance import CSTREnclosureModel
+
+    return CSTREnclosureModel(
+        CSTRParameters(**{prm.name: prm.value for prm in definition.parameters}), definition.spec
+    )
 
 
 def cstr_definition_economic(x: Any, u: Any, p: Any, m: Any) -> Any:
@@ -95,6 +148,15 @@ CSTR = PlantDefinition(
         high=(None, 352.0),
         weight=300.0,
         doc="the paper's temperature zone 348-352 K (eq. reward_zone_stoc, -300 per K^2)",
+    ),
+    defaults=PlantDefaults(
+        title="CSTR",
+        lqr_state_scale=LQR_STATE_SCALE,
+        lqr_input_scale=LQR_INPUT_SCALE,
+        lqr_operating_point=LQR_OPERATING_POINT,
+        initial_states=CSTR_INITIAL_STATES,
+        fmu=cstr_fmu,
+        set_model=cstr_set_model,
     ),
 )
 """The paper's CSTR."""

@@ -98,10 +98,10 @@ VAN_DE_VUSSE = PlantDefinition(
     name="van_de_vusse",
     spec=VAN_DE_VUSSE_SPEC,
     parameters=(
-        Parameter("k1", 5.0 / 6.0, "1/min", "rate constant of A -> B"),
-        Parameter("k2", 5.0 / 3.0, "1/min", "rate constant of B -> C"),
-        Parameter("k3", 1.0 / 6.0, "L/(mol min)", "rate constant of 2A -> D"),
-        Parameter("cAf", 10.0, "mol/L", "nominal feed concentration of A; w adds to it"),
+        Parameter("k1", 5.0 / 6.0, "1/min", "rate constant of A -> B", low=0.0),
+        Parameter("k2", 5.0 / 3.0, "1/min", "rate constant of B -> C", low=0.0),
+        Parameter("k3", 1.0 / 6.0, "L/(mol min)", "rate constant of 2A -> D", low=0.0),
+        Parameter("cAf", 10.0, "mol/L", "nominal feed concentration of A; w adds to it", low=0.0),
     ),
     rhs=van_de_vusse_rhs,
     citation=(

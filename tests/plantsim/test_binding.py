@@ -67,9 +67,10 @@ def py_fmu(fmu_dir: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def gen_fmu(fmu_dir: Path) -> Path:
-    """Our own generated Van de Vusse FMU (fmu/codegen.py)."""
-    codegen = _load("_plantsim_fmu_codegen_byo", ROOT / "fmu" / "codegen.py")
-    return codegen.build_plant_fmu(get_plant("van_de_vusse"), fmu_dir / "van_de_vusse.fmu")
+    """Our own generated Van de Vusse FMU (plantsim.fmu_build)."""
+    from plantsim.fmu_build import build_plant_fmu
+
+    return build_plant_fmu(get_plant("van_de_vusse"), fmu_dir / "van_de_vusse.fmu")
 
 
 def _quiet(fn, *args, **kwargs):

@@ -1,4 +1,4 @@
-"""FMUs generated from a plant definition (fmu/codegen.py + fmu/generic/plant_fmu.c).
+"""FMUs generated from a plant definition (plantsim.fmu_codegen + fmu/generic/plant_fmu.c).
 
 The generated CSTR must behave as the hand-written one (fmu/cstr/cstr.c): same numbers to 1e-9 of
 X's widths on the Radau reference rows, both within 1e-6 of Radau, save/restore, parameters from
@@ -20,8 +20,10 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
+from plantsim import fmu_codegen
 from plantsim.cstr import CSTR_SPEC, CSTRParameters
 from plantsim.fmu_batch import FMUPlantBatch
+from plantsim.fmu_build import build_plant_fmu
 from plantsim.fmu_plant import FMUError, FMUPlant, cstr_batch, cstr_plant
 from plantsim.plants import get_plant
 from plantsim.spec import Box, PlantSpec, SpecError
@@ -42,7 +44,7 @@ def _load(name: str, path: Path) -> ModuleType:
 
 @pytest.fixture(scope="module")
 def codegen() -> ModuleType:
-    return _load("_plantsim_fmu_codegen", ROOT / "fmu" / "codegen.py")
+    return fmu_codegen
 
 
 @pytest.fixture(scope="module")
@@ -53,12 +55,12 @@ def gen_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def cstr_gen(codegen: ModuleType, gen_dir: Path) -> Path:
     """The CSTR FMU generated from plantsim.plants.get_plant("cstr"), built once."""
-    return codegen.build_plant_fmu(get_plant("cstr"), gen_dir / "CSTR_generated.fmu")
+    return build_plant_fmu(get_plant("cstr"), gen_dir / "CSTR_generated.fmu")
 
 
 @pytest.fixture(scope="module")
 def vdv_gen(codegen: ModuleType, gen_dir: Path) -> Path:
-    return codegen.build_plant_fmu(get_plant("van_de_vusse"), gen_dir / "van_de_vusse.fmu")
+    return build_plant_fmu(get_plant("van_de_vusse"), gen_dir / "van_de_vusse.fmu")
 
 
 def test_generated_cstr_equals_hand_written_on_radau_rows(
@@ -183,7 +185,7 @@ def test_fmpy_validate_finds_no_problem(cstr_gen: Path, vdv_gen: Path) -> None:
 def test_archive_is_byte_reproducible_and_ships_its_sources(
     codegen: ModuleType, cstr_gen: Path, tmp_path: Path
 ) -> None:
-    again = codegen.build_plant_fmu(get_plant("cstr"), tmp_path / "again.fmu")
+    again = build_plant_fmu(get_plant("cstr"), tmp_path / "again.fmu")
     assert again.read_bytes() == cstr_gen.read_bytes()
     with zipfile.ZipFile(cstr_gen) as zf:
         names = zf.namelist()
@@ -332,7 +334,7 @@ def test_three_states_and_no_parameters(codegen: ModuleType, tmp_path: Path) -> 
         parameters=(),
         rhs=lambda x, u, w, p, m: (-x[0] + u[0] + w[0], x[0] - x[1], m.sin(x[1]) - x[2]),
     )
-    path = codegen.build_plant_fmu(toy, tmp_path / "toy3.fmu")
+    path = build_plant_fmu(toy, tmp_path / "toy3.fmu")
     assert validate_fmu(str(path)) == []
     plant = FMUPlant(path, spec, x0=[0.2, 0.3, 0.4])
     got = plant.step([0.5], [0.05])

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
 
 from plantsim.config import ConfigError
+from plantsim.fmu_build import build_plant_fmu
 from plantsim.invariance import CISConfig, FitConfig, SetMismatchError, compute_invariant_set
 from plantsim.plant_config import PlantConfig, check_set_for, file_sha256, resolve_plant
 from plantsim.plants import get_plant
@@ -18,25 +16,13 @@ from plantsim.plants import get_plant
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _codegen() -> ModuleType:
-    name = "_plantsim_fmu_codegen"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "fmu" / "codegen.py")
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A CSTR FMU built with UA = 40,000 (a user's "new plant") and our Van de Vusse FMU."""
     d = tmp_path_factory.mktemp("plant_config")
-    cg = _codegen()
     return {
-        "ua40": cg.build_plant_fmu(get_plant("cstr").with_parameters(UA=40_000.0), d / "UA40.fmu"),
-        "vdv": cg.build_plant_fmu(get_plant("van_de_vusse"), d / "vdv.fmu"),
+        "ua40": build_plant_fmu(get_plant("cstr").with_parameters(UA=40_000.0), d / "UA40.fmu"),
+        "vdv": build_plant_fmu(get_plant("van_de_vusse"), d / "vdv.fmu"),
     }
 
 

@@ -3,9 +3,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -99,12 +97,9 @@ def test_cli_runs_a_second_plant(vdv_sets: Path, tmp_path: Path) -> None:
 
 
 def test_a_user_built_fmu_is_the_plant_by_config_only(tmp_path: Path) -> None:
-    spec = importlib.util.spec_from_file_location("_pc_codegen", ROOT / "fmu" / "codegen.py")
-    assert spec is not None and spec.loader is not None
-    cg = importlib.util.module_from_spec(spec)
-    sys.modules["_pc_codegen"] = cg
-    spec.loader.exec_module(cg)
-    fmu = cg.build_plant_fmu(get_plant("cstr").with_parameters(UA=40_000.0), tmp_path / "UA40.fmu")
+    from plantsim.fmu_build import build_plant_fmu
+
+    fmu = build_plant_fmu(get_plant("cstr").with_parameters(UA=40_000.0), tmp_path / "UA40.fmu")
     plant = PlantConfig(fmu=str(fmu))
     # less cooling, a smaller CIS (at 64 x 64: 36.8% of X's cells, nominal 42.8%); its polytope
     # needs this finer grid to be certified

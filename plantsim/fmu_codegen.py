@@ -1,12 +1,9 @@
-"""Generate an FMI 2.0 Co-Simulation FMU from a plant definition (CasADi C code + generic wrapper).
+"""The files of an FMI 2.0 Co-Simulation FMU generated from a plant definition (CasADi C code +
+the generic wrapper): :func:`generate`.
 
-Usage (through the build script)::
-
-    python fmu/build.py --plant cstr --out build/fmu/CSTR_generated.fmu
-
-or from Python::
-
-    build_plant_fmu(get_plant("cstr"), Path("build/fmu/CSTR_generated.fmu"))
+Compiling and packaging them is :mod:`plantsim.fmu_build` (``build_plant_fmu``; the command line
+is ``python fmu/build.py --plant cstr --out build/fmu/CSTR_generated.fmu``). The C templates are
+read from the project's ``fmu/`` folder (``fmu/generic/plant_fmu.c``, ``fmu/common/dopri54.h``).
 
 A *plant definition* (``plantsim.plants.PlantDefinition``) gives ``name``, ``spec`` (a
 ``PlantSpec``), ``parameters`` (a tuple of ``Parameter(name, value, unit, doc)``), ``doc``,
@@ -35,29 +32,35 @@ The FMU's variables (what ``plantsim.fmu_plant.FMUPlant`` maps a spec onto):
 
 The GUID is derived from ``definition.model_hash()``: an edited equation or parameter value gives
 a new GUID. Generation is deterministic, and the archive is byte-reproducible (see
-``fmu/build.py``). Nothing in the packages imports this file.
+:mod:`plantsim.fmu_build`).
+
+Example:
+    >>> from plantsim.plants import get_plant
+    >>> m = generate(get_plant("van_de_vusse"))
+    >>> m.model_identifier, m.parameter_names
+    ('van_de_vusse', ('k1', 'k2', 'k3', 'cAf_nominal'))
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 import math
 import re
-import sys
 import tempfile
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 from xml.sax.saxutils import escape, quoteattr
 
-HERE = Path(__file__).resolve().parent
-GENERIC_DIR = HERE / "generic"
-COMMON_DIR = HERE / "common"
+from plantsim.errors import CodegenError
+
+FMU_SOURCES = Path(__file__).resolve().parent.parent / "fmu"
+"""The project's FMU sources (C templates of the generated and the hand-written FMUs)."""
+GENERIC_DIR = FMU_SOURCES / "generic"
+COMMON_DIR = FMU_SOURCES / "common"
 RHS_NAME = "plant_rhs"  # the C name of the generated derivative function
 INTEGRATOR = (  # name, unit, start, min, max, description — the same as in fmu/cstr
     (
@@ -81,10 +84,6 @@ MAX_STEPS_START = 100000
 RESERVED = {"rtol", "atol", "max_steps"}
 NOMINAL_SUFFIX = "_nominal"
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-
-
-class CodegenError(ValueError):
-    """The definition cannot be turned into an FMU (bad name, size or value); says which."""
 
 
 @dataclass(frozen=True)
@@ -448,53 +447,3 @@ def generate(definition: Any, model_identifier: str | None = None) -> GeneratedM
     sources["dopri54.h"] = (COMMON_DIR / "dopri54.h").read_bytes()
     md = _model_description(definition, ident, guid, variables, ["plant_fmu.c", f"{RHS_NAME}.c"])
     return GeneratedModel(ident, guid, variables, sources, md)
-
-
-def _build_helpers() -> ModuleType:
-    """fmu/build.py (compile and zip helpers), loaded by path under a private module name."""
-    name = "_plantsim_fmu_build"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, HERE / "build.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def build_plant_fmu(
-    definition: Any,
-    out: Path,
-    cc: str = "gcc",
-    model_identifier: str | None = None,
-) -> Path:
-    """Generate, compile and package ``definition``'s FMU at ``out`` (atomically); return it.
-
-    The archive holds ``modelDescription.xml``, ``binaries/<platform>/<id>.so`` and every source
-    in ``sources/`` (FMPy's ``build_platform_binary`` rebuilds the binary from them). The same
-    definition, compiler and CasADi version give the same bytes.
-    """
-    helpers = _build_helpers()
-    model = generate(definition, model_identifier)
-    plat, ext = helpers.platform_folder()
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "sources"
-        src.mkdir()
-        for name, data in model.sources.items():
-            (src / name).write_bytes(data)
-        lib = Path(tmp) / f"{model.model_identifier}{ext}"
-        helpers.compile_library(
-            cc,
-            [src / "plant_fmu.c", src / f"{RHS_NAME}.c"],
-            lib,
-            prefix_dir=src,
-            extra_flags=["-Wno-unused-parameter"],  # CasADi's generated signature
-        )
-        entries = {
-            "modelDescription.xml": model.model_description,
-            f"binaries/{plat}/{model.model_identifier}{ext}": lib.read_bytes(),
-            **{f"sources/{name}": data for name, data in model.sources.items()},
-        }
-    helpers.write_archive(entries, Path(out))
-    return Path(out)
