@@ -5,8 +5,11 @@
 ``config.json`` (or the ``config`` of a ``results.json``) an earlier run wrote instead of a
 preset, so any run can be repeated exactly; the other options still override it.
 
-``--plant NAME`` picks a registered plant (``plantsim.plants.available_plants()``), ``--fmu PATH``
-the FMU that plays it (default: the plant's own build), ``--param NAME=VALUE`` (repeatable)
+``--plant NAME`` picks a registered plant (``plantsim.plants.available_plants()``) or names one of
+your own by a route (:mod:`plantsim.plants.routes`: ``path/to/my_plant.py``,
+``package.module:NAME``, an installed ``plantsim.plants`` entry point; the config records the
+route, so worker processes load the same plant), ``--fmu PATH`` the FMU that plays it (default:
+the plant's own, generated from its definition on demand), ``--param NAME=VALUE`` (repeatable)
 overrides a parameter in the FMU and in the model alike, ``--binding FILE`` maps the plant's names
 onto a foreign FMU (:mod:`plantsim.binding`). Together they make the
 :class:`~plantsim.plant_config.PlantConfig` a command records in its ``config.json``.
@@ -70,7 +73,11 @@ def parse_param(text: str) -> tuple[str, float]:
 def add_plant_args(parser: argparse.ArgumentParser) -> None:
     """Add ``--plant``, ``--fmu`` and ``--param`` to a sub-command's parser."""
     g = parser.add_argument_group("plant")
-    g.add_argument("--plant", help="registered plant name (default: the config's, cstr)")
+    g.add_argument(
+        "--plant",
+        help="registered plant name (default: the config's, cstr), or a plant of your own: "
+        "path/to/my_plant.py, package.module:NAME or an installed 'plantsim.plants' entry point",
+    )
     g.add_argument("--fmu", help="FMU file that plays the plant (default: the plant's build)")
     g.add_argument(
         "--binding",
