@@ -11,8 +11,8 @@ sampling step, median over interleaved rounds):
 - simulate_fmu: FMPy's one-call simulation, per output step;
 - CasadiModel.step: the controllers' model (CVODES), per call;
 - FMUPlantBatch.step (n instances) per instance, against n separate FMUPlant.step calls;
-- the FMU generated from the plant definition ``get_plant("cstr")`` (fmu/codegen.py: CasADi C
-  code + the generic wrapper fmu/generic/plant_fmu.c): its floor and FMUPlant.step beside the
+- the FMU generated from the plant definition ``get_plant("cstr")`` (plantsim/fmu_codegen.py:
+  CasADi C code + the generic wrapper fmu/generic/plant_fmu.c): its floor and FMUPlant.step beside the
   hand-written FMU's (``$PLANTSIM_CSTR_GENERATED_FMU``, else build/fmu/CSTR_generated.fmu, else
   built into a temporary folder first).
 
