@@ -13,8 +13,8 @@ sampling step, median over interleaved rounds):
 - FMUPlantBatch.step (n instances) per instance, against n separate FMUPlant.step calls;
 - the FMU generated from the plant definition ``get_plant("cstr")`` (plantsim/fmu_codegen.py:
   CasADi C code + the generic wrapper fmu/generic/plant_fmu.c): its floor and FMUPlant.step
-  beside the hand-written FMU's (``$PLANTSIM_CSTR_GENERATED_FMU``, else build/fmu/CSTR_generated.fmu, else
-  built into a temporary folder first).
+  beside the hand-written FMU's (``$PLANTSIM_CSTR_GENERATED_FMU``, else
+  build/fmu/CSTR_generated.fmu, else built into a temporary folder first).
 
 Targets (issue 2): FMUPlant.step <= 2x the floor; simulate_fmu >= 10x slower than FMUPlant.step.
 Target (issue 7): the generated FMU's FMUPlant.step <= 1.2x the hand-written one's.
