@@ -5,7 +5,8 @@ default; ``--plant``, ``--fmu`` and ``--param`` on the command line). The set mo
 parameters of the FMU that plays the plant (its start values, plus the overrides), so a set is
 always computed for the plant the studies will run; every set file records that plant
 (``metadata["plant"]``: name, FMU path and SHA-256, parameters, model hash). The economic steady
-state is the CSTR's (paper Sec. 6.5); for other plants it is not computed.
+state is reported for a plant whose ``PlantDefaults.economic_optimum`` gives it (the CSTR's: paper
+Sec. 6.5, compared with the paper's value); for other plants it is not computed.
 
 ``main(SetsStudyConfig()) -> Path`` writes, under ``config.out`` (default ``results/sets``):
 
@@ -49,6 +50,7 @@ from plantsim.invariance import (
 )
 from plantsim.io import CorruptFileError, save_figure_atomic, seal, write_json_atomic
 from plantsim.plant_config import PlantConfig, resolve_plant
+from plantsim.plants import CSTR
 from plantsim.sets import Polytope
 from studies.common import (
     PRESETS,
@@ -63,8 +65,8 @@ from studies.common import load_preset as _load_preset
 
 __all__ = ["PRESETS", "SetsStudyConfig", "add_cli", "load_preset", "load_set", "main"]
 
-PAPER_STEADY_STATE = {"x": [0.41, 354.98], "u": [298.68]}
-"""Paper Sec. 6.5: the optimum of eq. (ss_opt)."""
+PAPER_STEADY_STATE = CSTR.defaults.reference_optimum
+"""Paper Sec. 6.5: the optimum of eq. (ss_opt) (the CSTR's ``PlantDefaults.reference_optimum``)."""
 
 
 @dataclass(frozen=True)
@@ -135,26 +137,24 @@ def _get_or_compute(
     return s, status
 
 
-def _cstr_params(parameters: dict[str, float]) -> Any:
-    from plantsim.cstr import CSTRParameters
-
-    return CSTRParameters(**parameters)
-
-
-def _steady_state(s: InvariantSet, parameters: dict[str, float]) -> dict[str, Any]:
-    from plantsim.economics import cstr_economic_steady_state  # CasADi: imported when needed
-
-    ss = cstr_economic_steady_state(s.polytope, _cstr_params(parameters), s.spec)
-    return {
+def _steady_state(s: InvariantSet, definition: Any) -> dict[str, Any]:
+    """The plant's economic optimum over ``s`` (``PlantDefaults.economic_optimum``), and its
+    distance from the published one (``PlantDefaults.reference_optimum``) if there is one."""
+    d = definition.defaults
+    ss = d.economic_optimum(s.polytope, definition)
+    out: dict[str, Any] = {
         "x": ss.x.tolist(),
         "u": ss.u.tolist(),
         "objective": ss.objective,
         "residual": ss.residual,
         "max_violation": ss.max_violation,
-        "paper": PAPER_STEADY_STATE,
-        "abs_error_x": (np.abs(ss.x - PAPER_STEADY_STATE["x"])).tolist(),
-        "abs_error_u": (np.abs(ss.u - PAPER_STEADY_STATE["u"])).tolist(),
     }
+    ref = d.reference_optimum
+    if ref:
+        out["paper"] = ref
+        out["abs_error_x"] = (np.abs(ss.x - ref["x"])).tolist()
+        out["abs_error_u"] = (np.abs(ss.u - ref["u"])).tolist()
+    return out
 
 
 def main(config: SetsStudyConfig | None = None) -> Path:
@@ -167,8 +167,11 @@ def main(config: SetsStudyConfig | None = None) -> Path:
     plant = resolve_plant(cfg.plant)
     model = plant.enclosure_model()
     summary: dict[str, Any] = {"preset": cfg.preset, "plant": plant.provenance(), "sets": {}}
-    if cfg.plant.name != "cstr":
-        summary["steady_state_note"] = "the economic steady state is defined for the CSTR only"
+    defn = plant.definition
+    if defn.defaults.economic_optimum is None:
+        summary["steady_state_note"] = (
+            f"plant {plant.name!r} gives no economic optimum (PlantDefaults.economic_optimum)"
+        )
     prov = plant.provenance()
     cis, st = _get_or_compute(
         out / "cis.json", model, cfg, robust=False, contained_in=None, plant_provenance=prov
@@ -182,9 +185,10 @@ def main(config: SetsStudyConfig | None = None) -> Path:
         )  # fmt: skip
         summary["sets"]["rcis"] = {**st, "stats": rcis.metadata["stats"]}
         sets["rcis"] = rcis
-    is_cstr = cfg.plant.name == "cstr"
     steady = (
-        {name: _steady_state(s, plant.parameters) for name, s in sets.items()} if is_cstr else {}
+        {name: _steady_state(s, defn) for name, s in sets.items()}
+        if defn.defaults.economic_optimum is not None
+        else {}
     )
     write_json_atomic(out / "steady_state.json", steady)
     summary["steady_state"] = steady
@@ -192,7 +196,7 @@ def main(config: SetsStudyConfig | None = None) -> Path:
         V = sets["rcis"].polytope.vertices()
         summary["rcis_inside_cis"] = bool(np.all(cis.polytope.contains(V, tol=1e-9)))
     if cfg.figure:
-        fig = plot_sets(sets, steady, _cstr_params(plant.parameters) if is_cstr else None)
+        fig = plot_sets(sets, steady, defn)
         save_figure_atomic(fig, out / "sets.png", dpi=150, bbox_inches="tight")
         import matplotlib.pyplot as plt
 
@@ -205,9 +209,10 @@ def main(config: SetsStudyConfig | None = None) -> Path:
 # ---------------------------------------------------------------------------------------------
 # Figure (paper Figs. 3 and 7)
 # ---------------------------------------------------------------------------------------------
-def plot_sets(sets: dict[str, InvariantSet], steady: dict[str, Any], params: Any = None) -> Any:
-    """Constraints, cells, outer approximations, polytopes and, for the CSTR (``params``: its
-    :class:`~plantsim.cstr.CSTRParameters`), the steady-state curve and the economic optimum."""
+def plot_sets(sets: dict[str, InvariantSet], steady: dict[str, Any], definition: Any = None) -> Any:
+    """Constraints, cells, outer approximations, polytopes and, where the plant's
+    :class:`~plantsim.plants.PlantDefaults` give them (``definition``: the plant with the
+    parameters in use), the steady-state curve and the economic optimum (``steady``)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -216,21 +221,21 @@ def plot_sets(sets: dict[str, InvariantSet], steady: dict[str, Any], params: Any
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    from plantsim.economics import cstr_steady_state_curve
-
     cis = sets["cis"]
     X = cis.spec.X
     n_panels = 2 if "rcis" in sets else 1
     fig, axes = plt.subplots(1, n_panels, figsize=(8.0 * n_panels, 6.8), squeeze=False)
     extent = (X.low[0], X.high[0], X.low[1], X.high[1])
     T = np.linspace(X.low[1] - 2.0, X.high[1] + 2.0, 200)
-    cA_ss = cstr_steady_state_curve(T, params)[0] if params is not None else None
+    curve = definition.defaults.steady_state_curve if definition is not None else None
+    cA_ss = curve(T, definition) if curve is not None else None
     spec = cis.spec
     from studies.plots import axis_label
 
     names_units = zip(spec.state_names, spec.state_units, strict=True)
     xlabel, ylabel = (axis_label(n, u) for n, u in names_units)
-    plant_name = "the CSTR" if params is not None else spec.name
+    title = definition.defaults.title if definition is not None else ""
+    plant_name = f"the {title}" if title else spec.name
     from studies.plots import SET_STYLES as styles
 
     def draw(ax: Any, names: list[str], title: str) -> None:

@@ -33,8 +33,11 @@ __all__ = [
     "LQR_INPUT_SCALE",
     "LQR_OPERATING_POINT",
     "LQR_STATE_SCALE",
+    "PAPER_OPTIMUM",
     "cstr_definition_economic",
+    "cstr_curve",
     "cstr_definition_rhs",
+    "cstr_economic_optimum",
     "cstr_fmu",
     "cstr_parameters",
     "cstr_set_model",
@@ -109,12 +112,35 @@ def cstr_fmu() -> Path:
 def cstr_set_model(definition: PlantDefinition) -> Any:
     """The hand-derived :class:`~plantsim.invariance.CSTREnclosureModel` (exact Jacobian ranges)
     with ``definition``'s parameter values: the CSTR's set model."""
-    from plantsim.cstr import CSTRParameters
     from plantsim.invariance import CSTREnclosureModel
 
-    return CSTREnclosureModel(
-        CSTRParameters(**{prm.name: prm.value for prm in definition.parameters}), definition.spec
-    )
+    return CSTREnclosureModel(_cstr_params(definition), definition.spec)
+
+
+def _cstr_params(definition: PlantDefinition) -> Any:
+    from plantsim.cstr import CSTRParameters
+
+    return CSTRParameters(**{prm.name: prm.value for prm in definition.parameters})
+
+
+def cstr_economic_optimum(polytope: Any, definition: PlantDefinition) -> Any:
+    """Paper eq. (ss_opt) over ``polytope`` with ``definition``'s parameters
+    (:func:`plantsim.economics.cstr_economic_steady_state`: started on the closed-form curve)."""
+    from plantsim.economics import cstr_economic_steady_state
+
+    return cstr_economic_steady_state(polytope, _cstr_params(definition), definition.spec)
+
+
+def cstr_curve(T: Any, definition: PlantDefinition) -> Any:
+    """``c_A`` of the CSTR's steady states at temperatures ``T`` (closed form,
+    :func:`plantsim.economics.cstr_steady_state_curve`)."""
+    from plantsim.economics import cstr_steady_state_curve
+
+    return cstr_steady_state_curve(T, _cstr_params(definition))[0]
+
+
+PAPER_OPTIMUM = {"x": [0.41, 354.98], "u": [298.68]}
+"""Paper Sec. 6.5: the optimum of eq. (ss_opt)."""
 
 
 def cstr_definition_economic(x: Any, u: Any, p: Any, m: Any) -> Any:
@@ -157,6 +183,9 @@ CSTR = PlantDefinition(
         initial_states=CSTR_INITIAL_STATES,
         fmu=cstr_fmu,
         set_model=cstr_set_model,
+        economic_optimum=cstr_economic_optimum,
+        reference_optimum=PAPER_OPTIMUM,
+        steady_state_curve=cstr_curve,
     ),
 )
 """The paper's CSTR."""

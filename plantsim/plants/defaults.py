@@ -5,11 +5,13 @@ A :class:`~plantsim.plants.base.PlantDefinition` carries one :class:`PlantDefaul
 is one file: the LQR backup's weights and operating point
 (:func:`controllers.lqr.default_lqr_config`), the demo's initial states
 (:func:`studies.demo.default_initial_states`), the FMU that plays the plant when none is named
-(:mod:`plantsim.plant_config`) and the model of its invariant sets. Left empty, each has a
-generic default derived from the spec, said in the attribute's description.
+(:mod:`plantsim.plant_config`), the model of its invariant sets and what ``plantsim sets
+compute`` reports with them (the economic optimum over each set, the steady-state curve). Left
+empty, each has a generic default derived from the spec, or is not reported, as the attribute's
+description says.
 
-Callables (``fmu``, ``set_model``) must be module-level functions: the definition is pickled into
-worker processes.
+Callables (``fmu``, ``set_model``, ``economic_optimum``, ``steady_state_curve``) must be
+module-level functions: the definition is pickled into worker processes.
 
 Example:
     >>> d = PlantDefaults(lqr_state_scale=(0.05, 1.0), lqr_operating_point=(("T", 350.0),))
@@ -58,6 +60,14 @@ class PlantDefaults:
         set_model: ``set_model(definition) -> EnclosureModel``, the model of the plant's
             invariant sets (given the definition with the parameters in use); None: the
             definition's derived :meth:`~plantsim.plants.base.PlantDefinition.enclosure_model`.
+        economic_optimum: ``economic_optimum(polytope, definition) -> EconomicSteadyState``
+            (:mod:`plantsim.economics`), the economic steady state over a set that
+            ``plantsim sets compute`` reports and draws; None: not reported.
+        reference_optimum: the published value of that optimum (``{"x": [...], "u": [...]}``)
+            the report compares with; empty: none.
+        steady_state_curve: ``steady_state_curve(x2, definition) -> x1``, the plant's steady
+            states at ``w = 0`` as the first state over values of the second, drawn in the sets
+            figure; None: not drawn.
     """
 
     title: str = ""
@@ -67,6 +77,9 @@ class PlantDefaults:
     initial_states: tuple[tuple[float, ...], ...] = ()
     fmu: Callable[[], Path] | None = field(default=None, repr=False)
     set_model: Callable[[Any], Any] | None = field(default=None, repr=False)
+    economic_optimum: Callable[[Any, Any], Any] | None = field(default=None, repr=False)
+    reference_optimum: dict[str, list[float]] = field(default_factory=dict)
+    steady_state_curve: Callable[[Any, Any], Any] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(
@@ -87,7 +100,7 @@ class PlantDefaults:
         object.__setattr__(self, "lqr_operating_point", tuple(op))
         states = tuple(_floats(x, "initial_states") for x in self.initial_states)
         object.__setattr__(self, "initial_states", states)
-        for name in ("fmu", "set_model"):
+        for name in ("fmu", "set_model", "economic_optimum", "steady_state_curve"):
             fn = getattr(self, name)
             if fn is not None and not callable(fn):
                 raise PlantError(f"PlantDefaults.{name} must be callable, got {fn!r}")
