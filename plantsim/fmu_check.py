@@ -95,10 +95,9 @@ def _variable_problems(rp: Any, variables: dict[str, tuple[str, str]]) -> list[s
 def _unit_problems(rp: Any, variables: dict[str, tuple[str, str]]) -> list[str]:
     problems = []
     for prm in rp.base.parameters:
-        source = rp.parameter_sources.get(prm.name, "")
-        if "(" not in source or not source.startswith(("fmu", "binding")):
-            continue  # model-only, or an override of one: no FMU variable to compare with
-        var = source[source.index("(") + 1 :].split(",")[0].rstrip(")")
+        var = rp.parameter_variables.get(prm.name)
+        if var is None:
+            continue  # a model-only parameter: no FMU variable to compare with
         unit = variables.get(var, ("", ""))[1]
         if unit and not same_unit(unit, prm.unit):
             problems.append(

@@ -272,6 +272,7 @@ class ResolvedPlant:
         binding = self.binding
         values: dict[str, float] = {}
         sources: dict[str, str] = {}
+        where: dict[str, str] = {}  # definition parameter -> the FMU variable that keeps it
         overrides: dict[str, float] = {}
         absolute: set[str] = set()
         for p in base.parameters:
@@ -284,6 +285,7 @@ class ResolvedPlant:
             if fmu_name is not None:
                 values[p.name] = fmu.parameters[fmu_name]
                 sources[p.name] = f"fmu start value ({fmu_name})"
+                where[p.name] = fmu_name
                 if binding is not None and fmu_name in binding.parameters:
                     values[p.name] = binding.parameters[fmu_name]
                     sources[p.name] = f"binding ({fmu_name})"
@@ -297,6 +299,7 @@ class ResolvedPlant:
                 if dist_nominal is None:
                     values[p.name] = fmu.inputs[dist_input]
                     sources[p.name] = f"fmu input start value ({dist_input}, disturbance nominal)"
+                    where[p.name] = dist_input
                 else:
                     values[p.name] = dist_nominal
                     sources[p.name] = f"binding nominal ({dist_input})"
@@ -304,6 +307,7 @@ class ResolvedPlant:
             elif p.name in fmu.inputs and p.name in spec.disturbance_names:
                 values[p.name] = fmu.inputs[p.name]
                 sources[p.name] = "fmu input start value (disturbance nominal)"
+                where[p.name] = p.name
                 absolute.add(p.name)
             else:
                 values[p.name] = float(p.value)
@@ -320,6 +324,7 @@ class ResolvedPlant:
         self.disturbance_nominal = nominal
         self.parameters = values
         self.parameter_sources = sources
+        self.parameter_variables = where
         self.fmu_overrides = overrides
         self.definition = base.with_parameters(**values)
         self.spec = self.definition.spec

@@ -173,3 +173,21 @@ def test_another_plants_fmu_is_refused() -> None:
         f"{fmu} does not play plant 'van_de_vusse': state cB is not an FMU variable; "
         "input D is not an FMU variable"
     )
+
+
+def test_a_parameter_in_another_unit_is_refused() -> None:
+    from plantsim.plants import Parameter, register_plant
+
+    params = tuple(
+        Parameter("UA", p.value, "J/(s K)", p.doc) if p.name == "UA" else p for p in CSTR.parameters
+    )
+    other = replace(CSTR, name="cstr_seconds", parameters=params, defaults=PlantDefaults())
+    register_plant(other)
+    try:
+        fmu = os.environ["PLANTSIM_CSTR_FMU"]
+        with pytest.raises(
+            FMUMismatchError, match=r"parameter UA \(UA\) is in 'J/\(min.K\)', the plant's in"
+        ):
+            resolve_plant(PlantConfig(name="cstr_seconds", fmu=fmu, parameters={"UA": 4e4}))
+    finally:
+        unregister_plant("cstr_seconds")
