@@ -119,15 +119,11 @@ def default_lqr_config(plant: Any) -> LQRConfig:
         >>> default_lqr_config(CSTR_SPEC) == LQRConfig()
         True
     """
-    from plantsim.plants import PlantDefinition, available_plants, get_plant
+    from plantsim.plants import definition_for
 
-    if isinstance(plant, PlantDefinition):
-        defn: PlantDefinition | None = plant
-        spec = plant.spec
-    else:
-        spec = plant
-        defn = get_plant(spec.name) if spec.name in available_plants() else None
-    d = defn.defaults if defn is not None and defn.spec.name == spec.name else None
+    defn = definition_for(plant)
+    spec = defn.spec if defn is not None else plant
+    d = defn.defaults if defn is not None else None
     return LQRConfig(
         state_scale=(d and d.lqr_state_scale) or tuple(float(v) for v in 0.1 * spec.X.width),
         input_scale=(d and d.lqr_input_scale) or tuple(float(v) for v in spec.U.width / 6.0),

@@ -72,13 +72,10 @@ def default_initial_states(plant: Any) -> tuple[tuple[float, ...], ...]:
     """The demo's initial states of a plant (a :class:`~plantsim.plants.PlantDefinition`, or a
     spec: the registered definition of that name): its ``defaults.initial_states``, else X's
     centre and four points towards its corners (30% of the way)."""
-    from plantsim.plants import PlantDefinition, available_plants, get_plant
+    from plantsim.plants import definition_for
 
-    spec = plant.spec if isinstance(plant, PlantDefinition) else plant
-    if isinstance(plant, PlantDefinition):
-        defn: PlantDefinition | None = plant
-    else:
-        defn = get_plant(spec.name) if spec.name in available_plants() else None
+    defn = definition_for(plant)
+    spec = defn.spec if defn is not None else plant
     if defn is not None and defn.defaults.initial_states:
         return defn.defaults.initial_states
     c, h = spec.X.center, 0.5 * spec.X.width

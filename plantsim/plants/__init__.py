@@ -72,6 +72,7 @@ __all__ = [
     "PlantError",
     "VAN_DE_VUSSE",
     "available_plants",
+    "definition_for",
     "get_plant",
     "register_plant",
     "unregister_plant",
@@ -114,6 +115,16 @@ def get_plant(name: str) -> PlantDefinition:
     register_plant(defn)
     _ROUTES[name] = defn
     return defn
+
+
+def definition_for(plant: object) -> PlantDefinition | None:
+    """``plant`` itself if it is a :class:`PlantDefinition`; for a spec, the registered plant of
+    the spec's name whose spec has that name too; else None."""
+    if isinstance(plant, PlantDefinition):
+        return plant
+    name = getattr(plant, "name", None)
+    defn = _REGISTRY.get(name) if isinstance(name, str) else None
+    return defn if defn is not None and defn.spec.name == name else None
 
 
 def register_plant(defn: PlantDefinition, *, replace: bool = False) -> None:
