@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from plantsim.plants.cstr import PAPER_OPTIMUM
+
 __all__ = ["PAPER", "PaperValue", "paper_values"]
 
 
@@ -107,7 +109,7 @@ PAPER: dict[str, PaperValue] = {
         "L_e of the two agents of Fig. 9 from one initial state",
     ),  # fmt: skip
     "steady_state": PaperValue(
-        {"x": (0.41, 354.98), "u": (298.68,)},
+        {k: tuple(v) for k, v in PAPER_OPTIMUM.items()},  # kept with the CSTR's definition
         "mol/L, K; K",
         "Sec. 6.4, eq. (ss_opt)",
         "economic optimum over the set",
