@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import io
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +33,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from controllers.ppo import (
     RewardNormalizer,
+    SB3Agent,
     _capture_rng,
-    _EpisodeScores,
-    _restore_rng,
     one_torch_thread,
-    state_digest,
-    unchecked_distributions,
 )
 from controllers.ppo_config import PPOConfig
 from controllers.reward_scale import ReturnScale
@@ -54,7 +50,7 @@ OFF_POLICY: dict[str, Any] = {"sac": SAC, "td3": TD3}
 """The off-policy algorithms by name: SB3's classes."""
 
 
-class CISOffPolicy:
+class CISOffPolicy(SB3Agent):
     """An SB3 SAC or TD3 agent on a CIS environment, trained in episodes.
 
     Args:
@@ -112,53 +108,6 @@ class CISOffPolicy:
             **extra,
         )
 
-    def _setup_without_env(self) -> None:
-        import gymnasium as gym
-
-        m = self.model
-        m.observation_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_x,), np.float32)
-        m.action_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_u,), np.float32)
-        m.n_envs = 1
-        m._setup_model()
-
-    # -- training -------------------------------------------------------------------------------
-    @property
-    def episodes_done(self) -> int:
-        """Training episodes so far."""
-        return self._episodes_done
-
-    def train(self, episodes: int, on_episodes: Callable[[int], None] | None = None) -> list[float]:
-        """Train ``episodes`` more episodes (a multiple of ``n_envs``); returns their scores.
-
-        Raises:
-            ConfigError: ``episodes`` is not a non-negative multiple of ``n_envs``.
-        """
-        if self._venv is None:
-            raise RuntimeError("this agent has no training environment (loaded for acting only)")
-        if episodes < 0 or episodes % self.config.n_envs:
-            raise ConfigError(
-                f"episodes must be a non-negative multiple of n_envs = {self.config.n_envs}, "
-                f"got {episodes}"
-            )
-        if episodes == 0:
-            return []
-        start = len(self.episode_scores)
-        outside = _capture_rng()
-        _restore_rng(self._rng)
-        try:
-            with one_torch_thread(), unchecked_distributions():
-                self.model.learn(
-                    total_timesteps=episodes * self.config.episode_steps,
-                    callback=_EpisodeScores(self.episode_scores, on_episodes),
-                    reset_num_timesteps=self._episodes_done == 0,
-                )
-        finally:
-            self._rng = _capture_rng()
-            _restore_rng(outside)
-        self._episodes_done += episodes
-        return self.episode_scores[start:]
-
-    # -- acting ---------------------------------------------------------------------------------
     def act_batch(self, x: ArrayLike) -> NDArray[np.float64]:
         """Deterministic inputs ``u`` ``(n, n_u)`` for states ``x`` ``(n, n_x)``, physical units."""
         obs = scale_state(np.asarray(x, dtype=np.float64).reshape(-1, self.spec.n_x), self.spec.X)
@@ -176,13 +125,6 @@ class CISOffPolicy:
         if xa.shape != (self.spec.n_x,):
             raise SpecError(f"a state of shape ({self.spec.n_x},) is expected, got {xa.shape}")
         return self.act_batch(xa[None])[0]
-
-    @property
-    def return_scale(self) -> ReturnScale:
-        """The reward-scale statistics: the training env's, or the agent's own (loaded)."""
-        if isinstance(self._venv, RewardNormalizer):
-            return self._venv.scale
-        return self._own_scale
 
     # -- persistence ------------------------------------------------------------------------------
     def save(self, folder: str | os.PathLike[str]) -> Path:
@@ -232,7 +174,3 @@ class CISOffPolicy:
         agent._own_scale.set_stats(0, rms["mean"], rms["var"], rms["count"])
         agent._episodes_done = int(meta["episodes_done"])
         return agent
-
-    def parameters_digest(self) -> str:
-        """A hash of the policy's parameters (actor and critics)."""
-        return state_digest(self.model.policy.state_dict())

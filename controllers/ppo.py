@@ -51,7 +51,7 @@ from plantsim.io import CorruptFileError, read_json, write_bytes_atomic, write_j
 from plantsim.spec import PlantSpec, SpecError
 from plantsim.transitions import scale_action, scale_state, unscale_action
 
-__all__ = ["CISPPO", "PPOController", "RewardNormalizer", "unchecked_distributions"]
+__all__ = ["CISPPO", "PPOController", "RewardNormalizer", "SB3Agent", "unchecked_distributions"]
 
 
 class RewardNormalizer(VecEnvWrapper):
@@ -98,7 +98,151 @@ class _EpisodeScores(BaseCallback):
         return True
 
 
-class CISPPO:
+class SB3Agent:
+    """What the CIS agents on SB3's algorithms share (:class:`CISPPO`, and
+    :class:`~controllers.offpolicy.CISOffPolicy` for SAC and TD3): the SB3 model built without an
+    env, training in episodes on its own random streams, the reward scale, the parameter digest.
+
+    A subclass sets ``model``, ``spec``, ``config`` (a :class:`PPOConfig`), ``_venv``,
+    ``_own_scale``, ``_rng``, ``_episodes_done`` and ``episode_scores`` in its ``__init__``.
+    """
+
+    model: Any
+    spec: PlantSpec
+    config: PPOConfig
+    episode_scores: list[float]
+
+    def _setup_without_env(self) -> None:
+        import gymnasium as gym
+
+        m = self.model
+        m.observation_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_x,), np.float32)
+        m.action_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_u,), np.float32)
+        m.n_envs = 1
+        m._setup_model()
+
+    # -- training -------------------------------------------------------------------------------
+    @property
+    def episodes_done(self) -> int:
+        """Training episodes so far."""
+        return self._episodes_done
+
+    def train(self, episodes: int, on_episodes: Callable[[int], None] | None = None) -> list[float]:
+        """Train ``episodes`` more episodes (a multiple of ``n_envs``); returns their scores.
+
+        Consecutive calls continue one run exactly (no env reset, same random streams).
+
+        Args:
+            episodes: how many episodes to add.
+            on_episodes: called with the number of newly finished episodes (progress display).
+        """
+        if self._venv is None:
+            raise RuntimeError("this agent has no training environment (loaded for acting only)")
+        if episodes < 0 or episodes % self.config.n_envs:
+            raise ConfigError(
+                f"episodes must be a non-negative multiple of n_envs = {self.config.n_envs}, "
+                f"got {episodes}"
+            )
+        if episodes == 0:
+            return []
+        start = len(self.episode_scores)
+        th.set_num_threads(1)
+        outside = _capture_rng()
+        _restore_rng(self._rng)
+        try:
+            with unchecked_distributions():
+                self.model.learn(
+                    total_timesteps=episodes * self.config.episode_steps,
+                    callback=_EpisodeScores(self.episode_scores, on_episodes),
+                    reset_num_timesteps=self._episodes_done == 0,
+                )
+        finally:
+            self._rng = _capture_rng()
+            _restore_rng(outside)
+        self._episodes_done += episodes
+        self._trained()
+        return self.episode_scores[start:]
+
+    # -- acting ---------------------------------------------------------------------------------
+    def _trained(self) -> None:
+        """Called after each :meth:`train` (a subclass drops what the update made stale)."""
+
+    @property
+    def return_scale(self) -> ReturnScale:
+        """The reward-scale statistics (row 0): the training env's, or the agent's own without
+        one (loaded, or exported by :class:`~controllers.batched.BatchedPPO`)."""
+        if isinstance(self._venv, RewardNormalizer):
+            return self._venv.scale
+        return self._own_scale
+
+    def parameters_digest(self) -> str:
+        """A hash of the policy's parameters (to check that two runs are bit-identical)."""
+        return state_digest(self.model.policy.state_dict())
+
+
+def state_digest(state: Mapping[str, th.Tensor]) -> str:
+    """SHA-256 of a ``state_dict``: every name and its tensor's bytes, in name order."""
+    h = hashlib.sha256()
+    for name, p in sorted(state.items()):
+        h.update(name.encode())
+        h.update(p.detach().cpu().numpy().tobytes())
+    return h.hexdigest()
+
+
+@contextmanager
+def unchecked_distributions() -> Iterator[None]:
+    """Turn off torch.distributions' argument checks while inside (restored after).
+
+    The checks only raise on invalid parameters and never change a value; skipping them takes
+    about a fifth off each policy forward pass (measured here), in rollouts and updates alike.
+    """
+    old = th.distributions.Distribution._validate_args
+    th.distributions.Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        th.distributions.Distribution.set_default_validate_args(old)
+
+
+# SB3 itself uses numpy's legacy global generator (minibatch shuffling), hence the noqa below.
+def _capture_rng() -> tuple[Any, Any, Any]:
+    return th.get_rng_state(), np.random.get_state(), random.getstate()  # noqa: NPY002
+
+
+def _restore_rng(state: tuple[Any, Any, Any]) -> None:
+    th.set_rng_state(state[0])
+    np.random.set_state(state[1])  # noqa: NPY002
+    random.setstate(state[2])
+
+
+@contextmanager
+def global_rng_kept() -> Iterator[None]:
+    """Restore torch's, numpy's and Python's global generators on exit (SB3 reseeds them)."""
+    state = _capture_rng()
+    try:
+        yield
+    finally:
+        _restore_rng(state)
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block with torch on one thread; the previous thread count is restored."""
+    before = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        yield
+    finally:
+        th.set_num_threads(before)
+
+
+_VERSION = operator.attrgetter("_version")
+"""A torch tensor's version counter (bumped by every in-place change)."""
+_array, _dot, _add, _tanh = np.array, np.dot, np.add, np.tanh
+_F64 = np.dtype(np.float64)
+
+
+class CISPPO(SB3Agent):
     """An SB3 PPO agent on a CIS environment, trained in episodes.
 
     Args:
@@ -160,58 +304,10 @@ class CISPPO:
             _init_setup_model=venv is not None,
         )
 
-    def _setup_without_env(self) -> None:
-        import gymnasium as gym
-
-        m = self.model
-        m.observation_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_x,), np.float32)
-        m.action_space = gym.spaces.Box(-1.0, 1.0, (self.spec.n_u,), np.float32)
-        m.n_envs = 1
-        m._setup_model()
-
-    # -- training -------------------------------------------------------------------------------
-    @property
-    def episodes_done(self) -> int:
-        """Training episodes so far."""
-        return self._episodes_done
-
-    def train(self, episodes: int, on_episodes: Callable[[int], None] | None = None) -> list[float]:
-        """Train ``episodes`` more episodes (a multiple of ``n_envs``); returns their scores.
-
-        Consecutive calls continue one run exactly (no env reset, same random streams).
-
-        Args:
-            episodes: how many episodes to add.
-            on_episodes: called with the number of newly finished episodes (progress display).
-        """
-        if self._venv is None:
-            raise RuntimeError("this agent has no training environment (loaded for acting only)")
-        if episodes < 0 or episodes % self.config.n_envs:
-            raise ConfigError(
-                f"episodes must be a non-negative multiple of n_envs = {self.config.n_envs}, "
-                f"got {episodes}"
-            )
-        if episodes == 0:
-            return []
-        start = len(self.episode_scores)
-        th.set_num_threads(1)
-        outside = _capture_rng()
-        _restore_rng(self._rng)
-        try:
-            with unchecked_distributions():
-                self.model.learn(
-                    total_timesteps=episodes * self.config.episode_steps,
-                    callback=_EpisodeScores(self.episode_scores, on_episodes),
-                    reset_num_timesteps=self._episodes_done == 0,
-                )
-        finally:
-            self._rng = _capture_rng()
-            _restore_rng(outside)
-        self._episodes_done += episodes
-        self._np_actor = None
-        return self.episode_scores[start:]
-
     # -- acting ---------------------------------------------------------------------------------
+    def _trained(self) -> None:
+        self._np_actor = None
+
     def act_batch(self, x: ArrayLike) -> NDArray[np.float64]:
         """Deterministic inputs ``u`` ``(n, n_u)`` for states ``x`` ``(n, n_x)``, physical units."""
         obs = scale_state(np.asarray(x, dtype=np.float64).reshape(-1, self.spec.n_x), self.spec.X)
@@ -269,14 +365,6 @@ class CISPPO:
         if not self.config.normalize_reward:
             return 1.0
         return self.return_scale.factor()
-
-    @property
-    def return_scale(self) -> ReturnScale:
-        """The reward-scale statistics (row 0): the training env's, or the agent's own without
-        one (loaded, or exported by :class:`~controllers.batched.BatchedPPO`)."""
-        if isinstance(self._venv, RewardNormalizer):
-            return self._venv.scale
-        return self._own_scale
 
     def update(
         self,
@@ -498,72 +586,6 @@ class CISPPO:
         agent._own_scale.set_stats(0, rms["mean"], rms["var"], rms["count"])
         agent._episodes_done = int(meta["episodes_done"])
         return agent
-
-    def parameters_digest(self) -> str:
-        """A hash of the policy's parameters (to check that two runs are bit-identical)."""
-        return state_digest(self.model.policy.state_dict())
-
-
-def state_digest(state: Mapping[str, th.Tensor]) -> str:
-    """SHA-256 of a ``state_dict``: every name and its tensor's bytes, in name order."""
-    h = hashlib.sha256()
-    for name, p in sorted(state.items()):
-        h.update(name.encode())
-        h.update(p.detach().cpu().numpy().tobytes())
-    return h.hexdigest()
-
-
-@contextmanager
-def unchecked_distributions() -> Iterator[None]:
-    """Turn off torch.distributions' argument checks while inside (restored after).
-
-    The checks only raise on invalid parameters and never change a value; skipping them takes
-    about a fifth off each policy forward pass (measured here), in rollouts and updates alike.
-    """
-    old = th.distributions.Distribution._validate_args
-    th.distributions.Distribution.set_default_validate_args(False)
-    try:
-        yield
-    finally:
-        th.distributions.Distribution.set_default_validate_args(old)
-
-
-# SB3 itself uses numpy's legacy global generator (minibatch shuffling), hence the noqa below.
-def _capture_rng() -> tuple[Any, Any, Any]:
-    return th.get_rng_state(), np.random.get_state(), random.getstate()  # noqa: NPY002
-
-
-def _restore_rng(state: tuple[Any, Any, Any]) -> None:
-    th.set_rng_state(state[0])
-    np.random.set_state(state[1])  # noqa: NPY002
-    random.setstate(state[2])
-
-
-@contextmanager
-def global_rng_kept() -> Iterator[None]:
-    """Restore torch's, numpy's and Python's global generators on exit (SB3 reseeds them)."""
-    state = _capture_rng()
-    try:
-        yield
-    finally:
-        _restore_rng(state)
-
-
-@contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Run the block with torch on one thread; the previous thread count is restored."""
-    before = th.get_num_threads()
-    th.set_num_threads(1)
-    try:
-        yield
-    finally:
-        th.set_num_threads(before)
-
-
-_VERSION = operator.attrgetter("_version")
-"""A torch tensor's version counter (bumped by every in-place change)."""
-_array, _dot, _add, _tanh = np.array, np.dot, np.add, np.tanh
-_F64 = np.dtype(np.float64)
 
 
 class _NumpyActor:
