@@ -7,8 +7,9 @@ parameters, model hash).
 
 ``main(DemoConfig()) -> Path`` writes, under ``config.out``:
 ``config.json`` (the exact configuration), ``results.json`` (a summary per run and the controller),
-``trajectories.csv`` (long format), ``trajectories.npz`` and the figures ``state_space.png`` and
-``time_series.png``. Run it as ``plantsim demo``.
+``trajectories.csv`` (long format), ``trajectories.npz`` and the figures ``state_space.png`` (the
+plane of the first two states; not for a one-state plant) and ``time_series.png``. Run it as
+``plantsim demo``.
 """
 
 from __future__ import annotations
@@ -111,12 +112,13 @@ def main(config: DemoConfig | None = None) -> Path:
     what = rp.definition.defaults.title or rp.name
     save_trajectories_csv(out / "trajectories.csv", runs)
     save_trajectories_npz(out / "trajectories.npz", runs)
-    plot_state_space(
-        runs,
-        out / "state_space.png",
-        steady_state=lqr.x_s,
-        title=f"Saturated LQR on the {what} FMU",
-    )
+    if spec.n_x >= 2:  # the plane of the first two states (a one-state plant: time series only)
+        plot_state_space(
+            runs,
+            out / "state_space.png",
+            steady_state=lqr.x_s,
+            title=f"Saturated LQR on the {what} FMU",
+        )
     plot_time_series(runs, out / "time_series.png", title=f"Saturated LQR on the {what} FMU")
     results = {
         "plant": rp.provenance(),

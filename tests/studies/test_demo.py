@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -102,3 +103,39 @@ def test_cli_demo_plant_options_and_config_rerun(tmp_path: Path) -> None:
     assert second["runs"] == first["runs"]
     with pytest.raises(SystemExit):
         cli_main(["demo", "--param", "UA"])  # not NAME=VALUE
+
+
+ONE_STATE_PLANT = """
+from plantsim.plants import Parameter, PlantDefinition
+from plantsim.spec import Box, PlantSpec
+
+TANK = PlantDefinition(
+    name="one_tank",
+    spec=PlantSpec(
+        name="one_tank", state_names=("h",), state_units=("m",),
+        input_names=("q",), input_units=("m3/min",),
+        disturbance_names=("q_in",), disturbance_units=("m3/min",),
+        X=Box((0.5,), (2.0,)), U=Box((0.0,), (1.0,)), W=Box((-0.05,), (0.05,)), dt=0.5,
+    ),
+    parameters=(Parameter("A", 2.0, "m2", "cross-section", low=0.0, low_open=True),
+                Parameter("k", 0.5, "m2.5/min", "orifice coefficient", low=0.0, low_open=True)),
+    rhs=lambda x, u, w, p, m: [(u[0] + w[0] - p.k * m.sqrt(x[0])) / p.A],
+)
+"""
+
+
+def test_demo_on_a_one_state_plant_from_its_file(tmp_path: Path) -> None:
+    """A one-state plant of the user's, by file: the time series, no state-plane figure."""
+    (tmp_path / "one_tank.py").write_text(ONE_STATE_PLANT, encoding="utf-8")
+    env = {**os.environ, "PLANTSIM_FMU_DIR": str(tmp_path / "fmu")}
+    done = subprocess.run(
+        [sys.executable, "-m", "studies.cli", "demo", "--plant", str(tmp_path / "one_tank.py"),
+         "--steps", "5", "--out", str(tmp_path / "demo")],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "demo" / "time_series.png").read_bytes()[:4] == b"\x89PNG"
+    assert not (tmp_path / "demo" / "state_space.png").exists()
+    assert (
+        json.loads((tmp_path / "demo" / "results.json").read_text())["plant"]["name"] == "one_tank"
+    )
