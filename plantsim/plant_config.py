@@ -148,6 +148,27 @@ class PlantConfig:
         """Whether this is the paper's CSTR on its own FMU with no overrides."""
         return self == PlantConfig()
 
+    def command_options(self) -> str:
+        """The command-line options that name this plant (``--plant``, ``--fmu``, ``--binding``,
+        ``--param``), shell-quoted; empty for the paper's CSTR.
+
+        Example:
+            >>> PlantConfig(parameters={"UA": 40000.0}).command_options()
+            '--plant cstr --param UA=40000'
+        """
+        import shlex
+
+        if self.is_default:
+            return ""
+        parts = ["--plant", self.name]
+        if self.fmu:
+            parts += ["--fmu", self.fmu]
+        if self.binding:
+            parts += ["--binding", self.binding]
+        for k, v in sorted(self.parameters.items()):
+            parts += ["--param", f"{k}={v:g}"]
+        return " ".join(shlex.quote(p) for p in parts)
+
     @property
     def label(self) -> str:
         """A readable folder name: ``cstr``, ``cstr-UA40000``, ``van_de_vusse-myplant.fmu``...

@@ -87,8 +87,8 @@ def load_certified_set(path: str, *, robust: bool, plant: ResolvedPlant | None =
     kind, cmd = (
         ("RCIS", "plantsim sets compute --robust") if robust else ("CIS", "plantsim sets compute")
     )
-    if not plant.config.is_default:
-        cmd += f" --plant {plant.name}"
+    if not plant.config.is_default:  # the options that name this plant, as the user gave them
+        cmd += " " + plant.config.command_options()
     try:
         p = resolve_input(path, what="set file")
     except MissingFileError as e:

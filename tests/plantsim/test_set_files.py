@@ -56,3 +56,16 @@ def test_invariance_set_file_is_read_and_checked(tmp_path: Path) -> None:
         load_certified_set(str(path), robust=True)
     with pytest.raises(ConfigError, match="plantsim sets compute --robust"):
         load_certified_set(str(tmp_path / "missing.json"), robust=True)
+
+
+def test_a_missing_set_names_the_command_with_the_plant_options_given(tmp_path: Path) -> None:
+    from plantsim.plant_config import PlantConfig, resolve_plant
+
+    plant = resolve_plant(PlantConfig(parameters={"UA": 40000.0}))
+    with pytest.raises(ConfigError) as e:
+        load_certified_set(str(tmp_path / "rcis.json"), robust=True, plant=plant)
+    assert "compute it with `plantsim sets compute --robust --plant cstr --param UA=40000`" in str(
+        e.value
+    )
+    with pytest.raises(ConfigError, match="compute it with `plantsim sets compute`"):
+        load_certified_set(str(tmp_path / "cis.json"), robust=False)
