@@ -13,7 +13,7 @@ GEN_FMU := build/fmu/CSTR_generated.fmu
 GEN_DEPS := $(STAMP) fmu/build.py plantsim/fmu_build.py plantsim/fmu_codegen.py \
 	fmu/generic/plant_fmu.c fmu/common/dopri54.h $(wildcard plantsim/plants/*.py)
 
-.PHONY: demo test fmu fmu-pythonfmu bench lint venv clean
+.PHONY: demo test fmu fmu-pythonfmu bench bench-quick lint venv clean
 
 venv: $(STAMP)
 
@@ -49,7 +49,13 @@ demo: $(FMU)
 test: $(FMU)
 	$(VPY) -m pytest
 
+# bench: the benchmarks of docs/performance.md at their measured sizes, and the page written from
+# their output (benchmarks/write_performance.py, template benchmarks/performance.md.in);
+# bench-quick: every benchmark's --quick once (make test runs these too)
 bench: $(FMU)
+	$(VPY) benchmarks/write_performance.py
+
+bench-quick: $(FMU)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(VPY) $$b --quick || exit 1; done
 
 lint: $(STAMP)

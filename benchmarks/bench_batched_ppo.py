@@ -139,7 +139,7 @@ def _safe_set(path: str | None) -> tuple[SafeSet, str]:
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=200, help="episodes per seed (default 200)")
-    ap.add_argument("--quick", action="store_true", help="40 episodes per seed (make bench)")
+    ap.add_argument("--quick", action="store_true", help="40 episodes per seed (make bench-quick)")
     ap.add_argument(
         "--seeds",
         type=int,

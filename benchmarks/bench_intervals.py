@@ -9,8 +9,8 @@ Measures, in one run on this machine:
   (``plantsim.plants.CSTR.enclosure_model()``, interval evaluation of the Jacobian's SX graph)
   against the hand-derived ones (``plantsim.invariance.CSTREnclosureModel``, the baseline), on
   batches of ``N`` boxes (default 8192, the chunk size of the set computation), best of ``K``
-  repeats (default 30; 10 with ``--quick``, the ``make bench`` size); and the same for the Van de
-  Vusse reactor (no hand-derived baseline: absolute cost);
+  repeats (default 30; 10 with ``--quick``, the ``make bench-quick`` size); and the same for the
+  Van de Vusse reactor (no hand-derived baseline: absolute cost);
 * with ``--cis PRESET`` (``quick``, ``default`` or ``paper`` of ``studies/presets/sets``): the
   inner cells of the CIS (with ``--robust`` also the RCIS) computed with both bounds on that grid,
   the fraction of the hand-derived cells the derived bounds keep, the cells only the derived
@@ -118,7 +118,7 @@ def bench_cis(preset: str, robust: bool) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--boxes", type=int, default=8192, help="boxes per batch")
-    parser.add_argument("--quick", action="store_true", help="10 repeats (make bench)")
+    parser.add_argument("--quick", action="store_true", help="10 repeats (make bench-quick)")
     parser.add_argument(
         "--repeats", type=int, default=None, help="repeats, best is reported (default 30)"
     )

@@ -181,7 +181,7 @@ def _safe_set(path: str | None) -> tuple[SafeSet, str]:
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=400, help="episodes per variant (default 400)")
-    ap.add_argument("--quick", action="store_true", help="100 episodes each (make bench)")
+    ap.add_argument("--quick", action="store_true", help="100 episodes each (make bench-quick)")
     ap.add_argument(
         "--set-file", help="CIS set file (default results/sets/cis.json, else a stand-in band)"
     )
