@@ -48,12 +48,10 @@ from the actual state) and then to ``backup`` (e.g. the set's certified backup t
 Every call leaves an :class:`MPCStep` record (source, IPOPT status, iterations, times, reason).
 
 **Transcription.** ``"collocation"`` (default): direct collocation, Radau IIA of degree 4 on the
-CasADi right-hand side (SX, exact Hessian) — about 5-7 ms per ``act`` at ``N = 20`` (3 ms at
-``N = 10``, 11 ms at ``N = 40``; 4 IPOPT iterations warm, ~11 cold). ``"shooting"``: multiple
-shooting through ``CasadiModel.step_function`` (CVODES inside IPOPT, limited-memory Hessian) —
-the exact one-step map, but ~50-80x slower (0.3-0.5 s per ``act``). Measured by
-``benchmarks/bench_mpc.py`` on a shared 2-core machine. Both warm-start from the previous
-solution and its multipliers, shifted by one step.
+CasADi right-hand side (SX, exact Hessian). ``"shooting"``: multiple shooting through
+``CasadiModel.step_function`` (CVODES inside IPOPT, limited-memory Hessian) — the exact one-step
+map, at a far higher cost per ``act`` (``benchmarks/bench_mpc.py`` times both). Both warm-start
+from the previous solution and its multipliers, shifted by one step.
 
 Economic MPC without a terminal cost does not guarantee convergence to the economic steady state
 (that needs e.g. dissipativity); on the CSTR it converges to the optimum over ``R``
@@ -344,9 +342,9 @@ class EconomicMPC:
     # ------------------------------------------------------------------ problem
     def _objective_scale(self) -> float:
         """The NLP minimises ``-Σ r1 / (N s)`` with ``s = max |r1| / 100`` over the vertices of
-        ``R``: a per-step objective of size ~100. Measured on the CSTR (primal warm start only):
-        median 7 IPOPT iterations against 10 at size ~1, and the limited-memory Hessian of the
-        shooting transcription converges where at size ~1 it often hit the time limit."""
+        ``R``: a per-step objective of size ~100, on which IPOPT needs fewer iterations than at
+        size ~1 and the limited-memory Hessian of the shooting transcription converges where at
+        size ~1 it can hit the time limit."""
         V = self.region.vertices()
         if len(V) == 0:
             raise ConfigError("the region R is empty")
@@ -424,9 +422,8 @@ class EconomicMPC:
         }
         if not colloc:
             opts["ipopt.hessian_approximation"] = "limited-memory"
-        # Warm starts also pass the shifted multipliers and start the barrier near convergence:
-        # 3-4 IPOPT iterations instead of 5-7 (measured, collocation, N = 20). Cold starts keep
-        # IPOPT's defaults.
+        # Warm starts also pass the shifted multipliers and start the barrier near convergence,
+        # so IPOPT needs fewer iterations. Cold starts keep IPOPT's defaults.
         warm_opts = {
             **opts,
             "ipopt.warm_start_init_point": "yes",

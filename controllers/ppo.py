@@ -193,8 +193,8 @@ def state_digest(state: Mapping[str, th.Tensor]) -> str:
 def unchecked_distributions() -> Iterator[None]:
     """Turn off torch.distributions' argument checks while inside (restored after).
 
-    The checks only raise on invalid parameters and never change a value; skipping them takes
-    about a fifth off each policy forward pass (measured here), in rollouts and updates alike.
+    The checks only raise on invalid parameters and never change a value; skipping them makes
+    each policy forward pass cheaper, in rollouts and updates alike.
     """
     old = th.distributions.Distribution._validate_args
     th.distributions.Distribution.set_default_validate_args(False)

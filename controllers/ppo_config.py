@@ -20,7 +20,7 @@ __all__ = [
 
 
 FMU_INSTANCE_BYTES = 48 * 1024
-"""Memory of one more CSTR FMU instance in a batch (measured: about 50 KiB each for 500)."""
+"""Memory one more CSTR FMU instance in a batch takes, as the memory check counts it."""
 BUFFER_BYTES_PER_STEP = 64
 """Rollout-buffer bytes per environment step (observation, action, reward, value, log-prob,
 advantage, return, episode start), at least."""

@@ -151,7 +151,7 @@ def task_plant(args: dict[str, Any]) -> ResolvedPlant:
     """The plant a sweep task runs on: ``args["plant"]`` (a PlantConfig dict), else the CSTR.
 
     Studies put ``plant`` into a task's arguments only for a plant other than the default, so
-    the run keys (and cached results) of the paper's CSTR runs stay what they were.
+    the run keys (and cached results) of the paper's CSTR runs do not depend on a plant config.
     """
     return resolve_plant(args.get("plant"))
 
@@ -380,7 +380,7 @@ def sweep_tasks(
 ) -> tuple[list[Task], dict[str, tuple[str, int]]]:
     """The sweep's tasks and, per run key, (task key, index of the run in the task's result)."""
     fn = "studies.offline_training:train_and_evaluate"  # stable names: file digests use them
-    if trainer == "sb3":  # one task per run: today's keys and arguments (old files resume)
+    if trainer == "sb3":  # one task per run, with the run's key and arguments
         tasks = [
             Task(p.key, fn, p.args, from_dict(PPOConfig, p.args["ppo"]).episodes) for p in plans
         ]

@@ -196,8 +196,8 @@ class CasadiModel:
         )
         # Jacobians of the one-step map from the variational equation S' = A S + [0 | B E],
         # S(0) = [I | 0], integrated together with x by CVODES at the same tolerances: one
-        # integrator call (~2x a step), where ca.jacobian of the MX call above costs ~3 sensitivity
-        # solves (~7x a step) for the same values to ~1e-11.
+        # integrator call, where ca.jacobian of the MX call above costs ~3 sensitivity solves for
+        # the same values to ~1e-11.
         n_z = n_x + n_u + n_w
         S = ca.SX.sym("S", n_x, n_z)
         Sdot = ca.jacobian(xdot, x) @ S + ca.horzcat(

@@ -88,7 +88,8 @@ class StackedMLP:
     row ``j`` of ``Wh`` the action head of agent ``j``, row ``S + j`` its value head (output in
     row 0; for ``n_u > 1`` the other rows are zero and, their gradient being zero, stay zero),
     stored ``(2S, n_u, H)`` (SB3's ``(out, in)``): with a single output a head is a
-    matrix-vector product, which this orientation makes several times faster. ``log_std`` is
+    matrix-vector product, for which this orientation keeps each head's weights contiguous.
+    ``log_std`` is
     ``(S, 1, n_u)``.
 
     All parameters are views of one flat tensor :attr:`flat` (and their gradients views of

@@ -55,7 +55,7 @@ after four updates).
 Every trained agent exports as an ordinary :class:`~controllers.ppo.CISPPO` (:meth:`agent`:
 SB3 policy with these weights and Adam state, reward statistics, episode count), so it saves as
 an SB3 PPO zip that loads with ``stable_baselines3.PPO.load`` and with ``CISPPO.load``, and
-everything downstream (evaluation, supervisor, online updates) is unchanged.
+everything downstream (evaluation, supervisor, online updates) takes it as any ``CISPPO``.
 """
 
 from __future__ import annotations

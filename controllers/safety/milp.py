@@ -119,7 +119,7 @@ class MILPCheck:
         direct: bool = True,
         time_limit: float = 10.0,
     ) -> None:
-        import pyomo.environ as pyo  # import here: Pyomo takes ~1 s to import
+        import pyomo.environ as pyo  # import here: Pyomo is slow to import
 
         if not (math.isfinite(time_limit) and time_limit > 0.0):
             raise SpecError(f"time_limit must be a positive number of seconds, got {time_limit!r}")

@@ -80,7 +80,7 @@ class FMUModel:
             xi = np.ascontiguousarray(x[i])
             # Online, the next x is usually the bits this instance already holds (the plant
             # applied the input last predicted): stepping on is then the same computation as a
-            # reset to x (the FMU's steps do not depend on the history; tested) at half the cost.
+            # reset to x (the FMU's steps do not depend on the history; tested), without the reset.
             if self._at is None or xi.tobytes() != self._at:
                 self._at = None
                 p.reset(xi)

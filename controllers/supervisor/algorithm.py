@@ -141,7 +141,7 @@ class SafetySupervisor:
         xa = self._state(x)
         u0, why = self._validate(self.agent.act(xa) if ask else u)
         # x outside R? The polytope's own test ``A x > b``, inlined: ``A.dot`` gives the same
-        # bits as ``A @ x`` at a third of the cost, the comparison is made on Python floats.
+        # bits as ``A @ x`` with less overhead, the comparison is made on Python floats.
         for ax, bi in zip(self._A.dot(xa).tolist(), self._b_list, strict=False):
             if ax > bi:
                 return self._outside(xa, u0, why, t0)

@@ -13,8 +13,8 @@ Guarantees (natural interval extension of the graph):
   are not tight in general: a variable that occurs several times in an expression is treated as
   independent at each occurrence (the dependency problem), so ranges can be wider than the true
   range, never narrower.
-* **Outward rounding** by a relative inflation (``np.nextafter`` is ~7x slower in numpy,
-  measured on 8192-element arrays). ``+ - * /`` and ``sqrt`` are correctly rounded in IEEE 754
+* **Outward rounding** by a relative inflation (cheaper in numpy than ``np.nextafter``).
+  ``+ - * /`` and ``sqrt`` are correctly rounded in IEEE 754
   (error at most half an ulp, and ``ulp(v) <= 2^-52 |v|``), so a bound ``v`` is moved outward to
   ``v -/+ (2^-51 |v| + 2^-1022)``: at least one ulp beyond the exact value even after that
   subtraction is itself rounded, with the absolute term covering underflow. The library

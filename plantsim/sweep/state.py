@@ -91,13 +91,13 @@ def _arrays_files(doc: Path) -> list[Path]:
 
 
 def _remove_task_state(doc: Path) -> None:
-    """Delete the state document ``doc`` and its arrays (and a legacy pickle of the task)."""
+    """Delete the state document ``doc``, its arrays and the task's pickle beside it, if any."""
     for p in [doc, *_arrays_files(doc), _legacy_state(doc)]:
         p.unlink(missing_ok=True)
 
 
 def _legacy_state(doc: Path) -> Path:
-    """Where earlier versions pickled the state of the task whose document is ``doc``."""
+    """The ``.pkl`` beside ``doc``: a pickled state of the same task, deleted with it."""
     name = doc.name.removesuffix(".state.json")
     return doc.with_name(f"{name}.pkl")
 

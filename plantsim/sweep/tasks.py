@@ -37,8 +37,7 @@ def sweep_task(name: str) -> Callable[[F], F]:
 
     The name, not the function's module, goes into result files and digests: the function may move
     to another module (keeping its decorator) and every stored run stays valid. Any name of
-    ``[A-Za-z0-9_.:/-]`` works; the studies keep their functions' historical
-    ``"module:function"`` names, so files written before the registry existed stay valid too.
+    ``[A-Za-z0-9_.:/-]`` works; the studies name their functions ``"module:function"``.
 
     Raises:
         ConfigError: ``name`` is malformed or already taken by another function.
