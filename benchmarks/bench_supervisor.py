@@ -138,8 +138,20 @@ def _baseline_modules(src: str, tmp: Path) -> dict[str, ModuleType]:
                 )
             files[n] = tmp / f"{n}.py"
             files[n].write_text(shown.stdout)
-    # the baseline's check module registers nothing: ours stays the registered "nominal"
-    with mock.patch("controllers.safety.registry.register_check"):
+    # the baseline's check module registers nothing: ours stays the registered "nominal"; an
+    # older revision imports the transition rules' names from plantsim.envs, where they were
+    import plantsim.envs
+    import plantsim.transitions
+
+    moved = {
+        n: getattr(plantsim.transitions, n)
+        for n in plantsim.transitions.__all__
+        if not hasattr(plantsim.envs, n)
+    }
+    with (
+        mock.patch("controllers.safety.registry.register_check"),
+        mock.patch.multiple(plantsim.envs, create=True, **moved),
+    ):
         return {n: _load_module(n, files[n]) if n in files else today[n] for n in _MODULES}
 
 
