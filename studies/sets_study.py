@@ -16,7 +16,8 @@ Sec. 6.5, compared with the paper's value); for other plants it is not computed.
 * ``steady_state.json``: the economic steady state over each set (paper eq. (ss_opt));
 * ``sets.png``: constraints, cells, outer approximations, polytopes, the steady-state curve and
   the optimum (paper Figs. 3 and 7);
-* ``config.json`` (the exact configuration) and ``summary.json`` (every measured number).
+* ``config.json`` (the exact configuration) and ``summary.json`` (every measured number;
+  ``warnings``: a polytope that keeps less than half of its cells).
 
 A set file whose hash matches the current configuration is reused; a missing, corrupt, partial or
 mismatched one is recomputed (the reason is recorded in ``summary.json``), never silently reused.
@@ -157,6 +158,27 @@ def _steady_state(s: InvariantSet, definition: Any) -> dict[str, Any]:
     return out
 
 
+LOW_RETENTION = 0.5
+"""A certified polytope that keeps less than this share of its inner cells' area is a warning
+(``summary.json``'s ``warnings``, a line of ``plantsim sets compute``, the report's sets rows)."""
+
+
+def _retention_warning(name: str, stats: dict[str, Any]) -> str:
+    """The warning for a set whose polytope keeps less than :data:`LOW_RETENTION` of its cells
+    (empty if it keeps more)."""
+    frac = float(stats["polytope_fraction_of_inner"])
+    if frac >= LOW_RETENTION:
+        return ""
+    note = stats.get("fit_note") or (
+        "use a finer grid (--cis.n-cells), more facet directions (--fit.n-directions) or the "
+        "adaptive fit (--fit.adaptive)"
+    )
+    return (
+        f"{name.upper()}: the certified polytope keeps only {100 * frac:.1f}% of the cells "
+        f"(below {100 * LOW_RETENTION:.0f}%); {note}"
+    )
+
+
 def main(config: SetsStudyConfig | None = None) -> Path:
     """Compute (or reuse) the CIS and, if ``config.robust``, the RCIS; write results; return the
     output folder."""
@@ -190,6 +212,12 @@ def main(config: SetsStudyConfig | None = None) -> Path:
         if defn.defaults.economic_optimum is not None
         else {}
     )
+    summary["warnings"] = []
+    for name, s in summary["sets"].items():
+        warning = _retention_warning(name, s["stats"])
+        if warning:
+            s["warning"] = warning
+            summary["warnings"].append(warning)
     write_json_atomic(out / "steady_state.json", steady)
     summary["steady_state"] = steady
     if "rcis" in sets:
@@ -330,15 +358,17 @@ def plot_sets(sets: dict[str, InvariantSet], steady: dict[str, Any], definition:
 # ---------------------------------------------------------------------------------------------
 def plant_set_settings(cfg: SetsStudyConfig, plant: PlantConfig) -> dict[str, Any]:
     """``cis`` / ``fit`` of ``cfg`` with what ``plant``'s definition needs on top of a preset
-    (:attr:`plantsim.plants.PlantDefinition.set_settings`), as ``replace`` arguments."""
+    (:attr:`plantsim.plants.PlantDefinition.set_settings`), as ``replace`` arguments. A plant
+    without its own ``fit`` settings gets the adaptive fit (``FitConfig.adaptive``), starting
+    from the preset's number of directions."""
     from plantsim.plants import get_plant
 
     extra = get_plant(plant.name).set_settings
     out: dict[str, Any] = {}
     if extra.get("cis"):
         out["cis"] = from_dict(CISConfig, {**to_dict(cfg.cis), **extra["cis"]})
-    if extra.get("fit"):
-        out["fit"] = from_dict(FitConfig, {**to_dict(cfg.fit), **extra["fit"]})
+    fit = extra.get("fit") or {"adaptive": True}
+    out["fit"] = from_dict(FitConfig, {**to_dict(cfg.fit), **fit})
     return out
 
 
@@ -366,6 +396,8 @@ def _cli_compute(args: argparse.Namespace) -> int:
             f"{name}: {s['status']} -> {s['file']}; cells {100 * st['inner_fraction_of_X']:.1f}% "
             f"of X, polytope {100 * st['polytope_fraction_of_inner']:.1f}% of the cells"
         )
+    for warning in summary["warnings"]:
+        print(f"warning: {warning}")
     for name, ss in summary["steady_state"].items():
         print(f"economic steady state over the {name}: x = {ss['x']}, u = {ss['u']}")
     return 0

@@ -28,7 +28,8 @@ def compute_invariant_set(
     """Cells, certified polytope and backup table of the (robust) CIS of ``model``.
 
     Raises:
-        EmptySetError: the inner cell set is empty or no certified polytope was found.
+        EmptySetError: the inner cell set is empty or no certified polytope was found (the
+            message says with how many facet directions and what to change).
     """
     config = config or CISConfig()
     fit = fit or FitConfig()
@@ -46,6 +47,9 @@ def compute_invariant_set(
         "polytope_area": res.area,
         "inner_cell_area": res.cell_area,
         "polytope_fraction_of_inner": res.fraction,
+        "fit_directions": res.n_directions,
+        "fit_attempts": [list(a) for a in res.attempts],
+        "fit_note": res.note,
         "certified_cells": res.certificate.n_cells,
         "median_safe_inputs": backup.median_safe_inputs,
     }

@@ -106,11 +106,30 @@ class FitResult:
     area: float
     cell_area: float
     seconds: float
+    n_directions: int = 0
+    """Facet directions of the polytope."""
+    attempts: tuple[tuple[int, float], ...] = ()
+    """Adaptive fit: ``(directions, share of the cells kept)`` per count tried (0 if none was
+    certified); empty for a fixed count."""
+    note: str = ""
+    """Adaptive fit: why ``min_retention`` was not reached (empty if it was)."""
 
     @property
     def fraction(self) -> float:
         """Area of the polytope over the area of the inner cell set."""
         return self.area / self.cell_area if self.cell_area > 0 else 0.0
+
+
+def _kind(cells: CellSets) -> str:
+    return "robust control invariant" if cells.robust else "control invariant"
+
+
+def _shrank(cells: CellSets, n_dir: int) -> str:
+    return (
+        f"the polytope with {n_dir} facet directions shrank to nothing before it could be "
+        f"certified: no certified {_kind(cells)} polytope with {n_dir} directions at this "
+        "resolution"
+    )
 
 
 def fit_polytope(
@@ -128,6 +147,11 @@ def fit_polytope(
     certified again; the offsets only decrease, so the loop ends certified or empty. Afterwards
     each facet is pushed back out by bisection while the certificate still holds.
 
+    With ``config.adaptive`` the fit is repeated with ``n_directions``, twice as many, and so on
+    up to ``max_directions``, and stops at the first polytope that keeps ``min_retention`` of
+    the inner cells' area. If none does, the polytope that keeps the most is returned with a
+    :attr:`FitResult.note` that says so.
+
     Args:
         cells: the cell computation (its enclosures decide the certificate).
         config: fit settings.
@@ -135,23 +159,79 @@ def fit_polytope(
         progress: show a tqdm progress bar.
 
     Raises:
-        EmptySetError: the inner cell set is empty, or no certified polytope remains.
+        EmptySetError: the inner cell set is empty, or no certified polytope remains (with
+            every count of directions tried).
         PolytopeError: the state space is not 2-D (the fit is implemented for 2-D).
     """
     config = config or FitConfig()
-    t0 = time.perf_counter()
-    grid, enc = cells.grid, cells.enclosures
-    if grid.box.dim != 2:
+    if cells.grid.box.dim != 2:
         raise PolytopeError(
-            f"fit_polytope is implemented for 2-D state spaces, got {grid.box.dim}-D"
+            f"fit_polytope is implemented for 2-D state spaces, got {cells.grid.box.dim}-D"
         )
     if cells.is_empty:
+        what = "robust CIS" if cells.robust else "CIS"
         raise EmptySetError(
             "the inner cell set is empty: no cell of X has an input that keeps it inside "
-            "(the (robust) CIS is empty at this resolution, or X/U/W admit none)"
+            f"(the {what} is empty at this resolution, or X/U/W admit none)"
         )
+    if not config.adaptive:
+        try:
+            return _fit_fixed(cells, config, config.n_directions, contained_in, progress)
+        except EmptySetError as e:
+            raise EmptySetError(
+                f"{e}; with fit.adaptive = true the fit tries more facet directions"
+            ) from None
+    counts = [config.n_directions]
+    while 2 * counts[-1] <= config.max_directions:
+        counts.append(2 * counts[-1])
+    attempts: list[tuple[int, float]] = []
+    best: FitResult | None = None
+    t0 = time.perf_counter()
+    for n_dir in counts:
+        try:
+            res = _fit_fixed(cells, config, n_dir, contained_in, progress)
+        except EmptySetError:
+            attempts.append((n_dir, 0.0))
+            continue
+        attempts.append((n_dir, res.fraction))
+        if best is None or res.fraction > best.fraction:
+            best = res
+        if res.fraction >= config.min_retention:
+            break
+    tried = ", ".join(f"{n}: {100 * f:.1f}%" for n, f in attempts)
+    advice = (
+        "a convex polytope cannot reach it from these cells; use a finer grid (cis.n_cells), "
+        "more facet directions (fit.max_directions), or a lower fit.min_retention"
+    )
+    if best is None:
+        raise EmptySetError(
+            f"no certified {_kind(cells)} polytope with {counts[0]} to {counts[-1]} facet "
+            f"directions (none kept any of the cells; fit.min_retention = "
+            f"{100 * config.min_retention:.0f}%): {advice}"
+        )
+    best.attempts = tuple(attempts)
+    best.seconds = time.perf_counter() - t0
+    if best.fraction < config.min_retention:
+        best.note = (
+            f"the certified {_kind(cells)} polytope keeps {100 * best.fraction:.1f}% of the "
+            f"cells at best ({best.n_directions} directions; tried {tried}), short of "
+            f"fit.min_retention = {100 * config.min_retention:.0f}%: {advice}"
+        )
+    return best
+
+
+def _fit_fixed(
+    cells: CellSets,
+    config: FitConfig,
+    n_dir: int,
+    contained_in: Polytope | None,
+    progress: bool,
+) -> FitResult:
+    """:func:`fit_polytope` with ``n_dir`` facet directions."""
+    t0 = time.perf_counter()
+    grid, enc = cells.grid, cells.enclosures
     lo, wd = grid.box.lo, grid.box.width
-    ang = 2 * np.pi * np.arange(config.n_directions) / config.n_directions
+    ang = 2 * np.pi * np.arange(n_dir) / n_dir
     D = np.stack([np.cos(ang), np.sin(ang)], axis=1)
     D[np.abs(D) < 1e-15] = 0.0
     ids = np.flatnonzero(cells.inner.ravel())
@@ -210,10 +290,7 @@ def fit_polytope(
         c = check(btv)
         while not c.holds or c.n_cells == 0:
             if c.n_cells == 0:
-                raise EmptySetError(
-                    "the polytope shrank to nothing before it could be certified: no certified "
-                    "(robust) control invariant polytope at this resolution"
-                )
+                raise EmptySetError(_shrank(cells, n_dir))
             rounds += 1
             if rounds > config.max_iterations:
                 raise EmptySetError(
@@ -222,7 +299,7 @@ def fit_polytope(
                 )
             V, _ = polygon(btv)
             if len(V) < 3:
-                raise EmptySetError("the polytope shrank to nothing before it could be certified")
+                raise EmptySetError(_shrank(cells, n_dir))
             fc = (grid.centres(c.failing) - lo) / wd
             need = fc @ D.T - np.abs(D) @ hws - eps  # offset per direction that cuts the cell off
             btv = _cover_cuts(V, D, btv, need)
@@ -234,7 +311,7 @@ def fit_polytope(
     def regrow(btv: NDArray[np.float64]) -> NDArray[np.float64]:
         """Push each active facet back out by bisection while the certificate holds."""
         _, active = polygon(btv)
-        for k in np.flatnonzero(active[: config.n_directions]):
+        for k in np.flatnonzero(active[:n_dir]):
             lo_k, hi_k = btv[k], start[k]
             if hi_k - lo_k <= 1e-6:
                 continue
@@ -256,7 +333,7 @@ def fit_polytope(
         # choose other facets; keep the result if it is larger
         improved = False
         _, active = polygon(bt)
-        for k in np.flatnonzero(active[: config.n_directions]):
+        for k in np.flatnonzero(active[:n_dir]):
             trial = bt.copy()
             trial[k] = start[k]
             try:
@@ -283,4 +360,5 @@ def fit_polytope(
         area=poly.area(),
         cell_area=float(cells.inner.sum()) * grid.cell_volume,
         seconds=time.perf_counter() - t0,
+        n_directions=n_dir,
     )

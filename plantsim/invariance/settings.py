@@ -77,7 +77,18 @@ class FitConfig:
     """How the certified polytope is fitted (2-D state spaces)."""
 
     n_directions: int = 64
-    """Facet directions, evenly spaced in angle in coordinates scaled by the width of ``X``."""
+    """Facet directions, evenly spaced in angle in coordinates scaled by the width of ``X``
+    (a multiple of 4); with ``adaptive``, the first count tried."""
+    adaptive: bool = False
+    """Choose the number of directions: start at ``n_directions`` and double it until the
+    certified polytope keeps ``min_retention`` of the inner cells' area or ``max_directions`` is
+    reached; if it is not reached the fit says so (the best polytope is kept, or an error if none
+    was certified). ``plantsim sets compute`` turns it on for a plant without its own fit
+    settings (``PlantDefinition.set_settings``)."""
+    min_retention: float = 0.5
+    """With ``adaptive``: the share of the inner cells' area the polytope must keep (0-1)."""
+    max_directions: int = 256
+    """With ``adaptive``: the largest number of directions tried (count)."""
     max_iterations: int = 400
     """Greedy cut / certify rounds before giving up (count)."""
     regrow_steps: int = 3
@@ -92,6 +103,15 @@ class FitConfig:
             raise ConfigError(
                 f"FitConfig.n_directions must be a multiple of 4 (so the axes are facets), "
                 f"got {self.n_directions}"
+            )
+        if not (math.isfinite(self.min_retention) and 0.0 <= self.min_retention <= 1.0):
+            raise ConfigError(
+                f"FitConfig.min_retention must be in [0, 1], got {self.min_retention}"
+            )
+        if self.adaptive and self.max_directions < self.n_directions:
+            raise ConfigError(
+                f"FitConfig.max_directions ({self.max_directions}) must be >= n_directions "
+                f"({self.n_directions}) for an adaptive fit"
             )
         if self.max_iterations < 1 or self.regrow_steps < 0 or self.recut_passes < 0:
             raise ConfigError(

@@ -162,6 +162,7 @@ CSTR = PlantDefinition(
         "robustness, Sec. 5.1 and Table 1 (the classic exothermic first-order CSTR)"
     ),
     doc="Exothermic CSTR A -> B with a cooling jacket; states c_A, T; input T_c.",
+    set_settings={"fit": {"adaptive": False}},  # the presets' direction counts are the CSTR's
     economic=EconomicCost(
         fn=cstr_definition_economic,
         unit="score units per step (100 per mol of A converted in V)",

@@ -53,7 +53,8 @@ def provenance(ctx: Context, digests: Sequence[Sequence[str]] = ()) -> list[Bloc
             name.upper(), f"`{path}`", str(dig(st, "status")),
             fmt_digest(dig(st, "config_hash")),
             fmt_fraction(dig(st, "stats", "inner_fraction_of_X")),
-            fmt_fraction(dig(st, "stats", "polytope_fraction_of_inner")),
+            fmt_fraction(dig(st, "stats", "polytope_fraction_of_inner"))
+            + (f" (**warning**: {st['warning']})" if isinstance(dig(st, "warning"), str) else ""),
             f"`{(file_sha256(path) or 'file missing')[:16]}…`",
         ])  # fmt: skip
     blocks.append(Table(["set", "file", "status", "config hash", "cells (of X)",

@@ -93,3 +93,40 @@ def test_presets_and_config_errors() -> None:
         load_preset("huge")
     with pytest.raises(ConfigError):
         SetsStudyConfig(preset="nope")
+
+
+def test_low_retention_is_a_warning(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # four axis-aligned facets keep little of the CSTR's slanted band of cells
+    parser = argparse.ArgumentParser(prog="plantsim")
+    add_cli(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(
+        ["sets", "compute", "--preset", "quick", "--cis.n-cells", "32,32", "--cis.n-inputs",
+         "21", "--cis.substeps", "3", "--no-cis.outer", "--fit.n-directions", "4",
+         "--fit.regrow-steps", "0", "--no-figure", "--out", str(tmp_path)]
+    )  # fmt: skip
+    assert args.func(args) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    cis = summary["sets"]["cis"]
+    assert cis["stats"]["polytope_fraction_of_inner"] < 0.5
+    assert summary["warnings"] == [cis["warning"]]
+    assert cis["warning"].startswith("CIS: the certified polytope keeps only")
+    assert "below 50%" in cis["warning"] and "--fit.adaptive" in cis["warning"]
+    assert f"warning: {cis['warning']}" in capsys.readouterr().out.splitlines()
+
+
+def test_plants_without_fit_settings_get_the_adaptive_fit() -> None:
+    from studies.sets_study import plant_set_settings
+
+    quick = load_preset("quick")
+    cstr = plant_set_settings(quick, PlantConfig())["fit"]
+    assert cstr == quick.fit and not cstr.adaptive  # the CSTR keeps the preset's 32 directions
+    vdv = plant_set_settings(quick, PlantConfig(name="van_de_vusse"))["fit"]
+    assert vdv.n_directions == 4 and not vdv.adaptive
+    from plantsim.plants import CSTR, register_plant, unregister_plant
+
+    register_plant(dataclasses.replace(CSTR, name="cstr_plain", set_settings={}))
+    try:
+        plain = plant_set_settings(quick, PlantConfig(name="cstr_plain"))["fit"]
+    finally:
+        unregister_plant("cstr_plain")
+    assert plain == dataclasses.replace(quick.fit, adaptive=True)
