@@ -71,7 +71,9 @@ Pipeline:
    :func:`certify` holds, then facets are pushed back out by bisection while it still holds. The
    certificate: every cell that meets ``R`` has a
    grid input whose successor box lies inside ``R``. Then ``R`` is (robust) control invariant by
-   itself, whatever the cells are. ``R ⊆ X`` holds because the facets of ``X`` are kept.
+   itself, whatever the cells are. ``R ⊆ X`` holds because the facets of ``X`` are kept. With
+   ``FitConfig.adaptive`` the number of directions is doubled until ``R`` keeps
+   ``min_retention`` of the cells' area (or ``max_directions`` is reached, which is reported).
 6. **Backup table** (:class:`BackupTable`): per cell that meets ``R``, the certified inputs and the
    one with the largest margin to the boundary of ``R``.
 

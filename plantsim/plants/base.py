@@ -267,7 +267,8 @@ class PlantDefinition:
         doc: a short description.
         set_settings: what the invariant-set computation of this plant needs on top of a preset,
             ``{"cis": {...}, "fit": {...}}`` (fields of ``CISConfig`` / ``FitConfig``); the
-            ``plantsim sets compute`` command applies them to its preset (and records them).
+            ``plantsim sets compute`` command applies them to its preset (and records them);
+            without ``fit`` settings it fits adaptively (``FitConfig.adaptive``).
         economic: the economic stage cost (:class:`EconomicCost`) of the economic objectives
             and of ``L_e``; None: the plant has none (the objectives study then refuses to run).
         zone: the operating zone (:class:`ZoneSpec`) of the zone objectives; None: none.
