@@ -160,15 +160,16 @@ def _steady_state(s: InvariantSet, definition: Any) -> dict[str, Any]:
 
 LOW_RETENTION = 0.5
 """A certified polytope that keeps less than this share of its inner cells' area is a warning
-(``summary.json``'s ``warnings``, a line of ``plantsim sets compute``, the report's sets rows)."""
+(``summary.json``'s ``warnings``, a line of ``plantsim sets compute``, the report's sets rows);
+so is an adaptive fit short of its ``min_retention``."""
 
 
 def _retention_warning(name: str, stats: dict[str, Any]) -> str:
     """The warning for a set whose polytope keeps less than :data:`LOW_RETENTION` of its cells
-    (empty if it keeps more)."""
+    or, fitted adaptively, less than ``FitConfig.min_retention`` (empty otherwise)."""
     frac = float(stats["polytope_fraction_of_inner"])
     if frac >= LOW_RETENTION:
-        return ""
+        return f"{name.upper()}: {stats['fit_note']}" if stats.get("fit_note") else ""
     note = stats.get("fit_note") or (
         "use a finer grid (--cis.n-cells), more facet directions (--fit.n-directions) or the "
         "adaptive fit (--fit.adaptive)"

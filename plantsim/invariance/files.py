@@ -65,8 +65,13 @@ def model_hash(spec: PlantSpec, model: dict[str, Any], robust: bool) -> str:
 
 
 def config_hash(mhash: str, cis: CISConfig, fit: FitConfig, extra: dict[str, Any]) -> str:
-    """SHA-256 of the model hash plus the computation settings (decides reuse in a study)."""
-    key = {"model_hash": mhash, "cis": to_dict(cis), "fit": to_dict(fit), "extra": extra}
+    """SHA-256 of the model hash plus the computation settings (decides reuse in a study). The
+    adaptive fit's settings count only when ``fit.adaptive`` is on (a fixed fit ignores them)."""
+    fit_key = to_dict(fit)
+    if not fit.adaptive:
+        for name in ("adaptive", "min_retention", "max_directions"):
+            del fit_key[name]
+    key = {"model_hash": mhash, "cis": to_dict(cis), "fit": fit_key, "extra": extra}
     return hashlib.sha256(_canonical(key).encode()).hexdigest()
 
 

@@ -81,3 +81,16 @@ def test_adaptive_settings_are_checked() -> None:
         FitConfig(min_retention=1.5)
     with pytest.raises(ConfigError, match="max_directions"):
         FitConfig(n_directions=64, max_directions=32, adaptive=True)
+
+
+def test_the_config_hash_counts_adaptive_settings_only_when_adaptive() -> None:
+    from plantsim.invariance import config_hash
+
+    cis = CISConfig()
+
+    def h(fit: FitConfig) -> str:
+        return config_hash("m", cis, fit, {})
+
+    assert h(FitConfig()) == h(FitConfig(min_retention=0.9, max_directions=128))
+    assert h(FitConfig(adaptive=True)) != h(FitConfig())
+    assert h(FitConfig(adaptive=True)) != h(FitConfig(adaptive=True, min_retention=0.9))

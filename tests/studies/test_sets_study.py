@@ -130,3 +130,17 @@ def test_plants_without_fit_settings_get_the_adaptive_fit() -> None:
     finally:
         unregister_plant("cstr_plain")
     assert plain == dataclasses.replace(quick.fit, adaptive=True)
+
+
+def test_the_warning_of_an_adaptive_fit_short_of_its_target() -> None:
+    from studies.sets_study import _retention_warning
+
+    assert _retention_warning("cis", {"polytope_fraction_of_inner": 0.8, "fit_note": ""}) == ""
+    assert _retention_warning("rcis", {"polytope_fraction_of_inner": 0.8}) == ""
+    note = "the certified ... short of fit.min_retention = 90%: ..."
+    assert (
+        _retention_warning("rcis", {"polytope_fraction_of_inner": 0.8, "fit_note": note})
+        == f"RCIS: {note}"
+    )
+    low = _retention_warning("rcis", {"polytope_fraction_of_inner": 0.018, "fit_note": note})
+    assert low == f"RCIS: the certified polytope keeps only 1.8% of the cells (below 50%); {note}"
