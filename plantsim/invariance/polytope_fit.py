@@ -206,7 +206,7 @@ def fit_polytope(
     if best is None:
         raise EmptySetError(
             f"no certified {_kind(cells)} polytope with {counts[0]} to {counts[-1]} facet "
-            f"directions (none kept any of the cells; fit.min_retention = "
+            f"directions (each fit shrank to nothing or ran out of cut rounds; fit.min_retention = "
             f"{100 * config.min_retention:.0f}%): {advice}"
         )
     best.attempts = tuple(attempts)
