@@ -20,7 +20,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from plantsim.spec import Box, PlantSpec
 
-__all__ = ["BOUND_TOL", "Movement", "measure_movement", "movement_of"]
+__all__ = [
+    "BOUND_TOL",
+    "Movement",
+    "episode_columns",
+    "measure_movement",
+    "movement_of",
+    "rows_summary",
+]
 
 BOUND_TOL = 1e-3
 """An input is at a bound of U when within this share of U's width of it."""
@@ -140,3 +147,15 @@ def movement_of(trajectories: Sequence[Any], *, tol: float = BOUND_TOL) -> Movem
     x = np.stack([t.x for t in trajectories])
     u = np.stack([t.u_applied for t in trajectories])
     return measure_movement(x, u, U, tol=tol)
+
+
+def episode_columns(traj: Any) -> dict[str, float]:
+    """One :class:`~controllers.closed_loop.Trajectory`'s :meth:`Movement.columns` (none for a
+    run of fewer than 2 steps, whose input cannot move)."""
+    return movement_of([traj]).columns(traj.spec) if traj.steps >= 2 else {}
+
+
+def rows_summary(rows: Sequence[dict[str, Any]], spec: PlantSpec) -> dict[str, Any] | None:
+    """:meth:`Movement.summary` of the episodes' rows (None when a row lacks the columns)."""
+    m = Movement.from_rows(rows, spec)
+    return None if m is None else m.summary(spec)

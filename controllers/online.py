@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.evaluation import array_digest
 from controllers.lqr import LQRController, default_lqr_config
+from controllers.movement import episode_columns
 from controllers.safety import CasadiPredictor, FMUModel, NominalCheck, OneStepModel
 from controllers.supervisor import SafetySupervisor, SupervisorConfig, SupervisorStats
 from plantsim.config import ConfigError
@@ -103,7 +104,9 @@ def episode_row(e: int, traj: Trajectory, R: Any) -> dict[str, Any]:
     """One supervised episode ``e`` as a row of :func:`row_keys` columns: its initial state,
     whether and how long it was outside ``R`` (counted from the plant's states against ``R``
     itself, independently of the supervisor's bookkeeping), the supervisor's interventions,
-    unsafe proposals, online updates and where each applied input came from, and its time."""
+    unsafe proposals, online updates and where each applied input came from, its time, and its
+    input movement and settling (:func:`controllers.movement.episode_columns`; not in
+    :func:`row_keys`)."""
     outside = ~np.asarray(R.contains(traj.x), dtype=bool)
     src = [d.source for d in traj.decisions]
     return {
@@ -119,6 +122,7 @@ def episode_row(e: int, traj: Trajectory, R: Any) -> dict[str, Any]:
         "backup_table": src.count("backup_table"),
         "outside": src.count("outside"),
         "seconds": float(sum(d.seconds for d in traj.decisions)),
+        **episode_columns(traj),
     }
 
 

@@ -6,7 +6,8 @@ parameters are the FMU's own — and ``results.json`` records the plant (name, F
 parameters, model hash).
 
 ``main(DemoConfig()) -> Path`` writes, under ``config.out``:
-``config.json`` (the exact configuration), ``results.json`` (a summary per run and the controller),
+``config.json`` (the exact configuration), ``results.json`` (a summary per run, the controller
+and the runs' input movement and settling, :mod:`controllers.movement`),
 ``trajectories.csv`` (long format), ``trajectories.npz`` and the figures ``state_space.png`` and
 ``time_series.png``. Run it as ``plantsim demo``.
 """
@@ -98,6 +99,7 @@ def main(config: DemoConfig | None = None) -> Path:
         save_trajectories_npz,
     )
     from controllers.lqr import LQRController, default_lqr_config
+    from controllers.movement import movement_of
     from studies.plots import plot_state_space, plot_time_series
 
     lqr = LQRController(model, cfg.lqr or default_lqr_config(rp.definition))
@@ -129,6 +131,7 @@ def main(config: DemoConfig | None = None) -> Path:
         },
         "runs": [tr.summary() for tr in runs],
         "all_stayed_in_X": all(not tr.summary()["left_X"] for tr in runs),
+        "movement": movement_of(runs).summary(spec) if cfg.steps >= 2 else None,
     }
     write_json_atomic(out / "results.json", seal(results))
     _print_table(runs, out, what, spec)

@@ -16,9 +16,12 @@ Per episode ``L_e = Σ_{k=1}^{200} 100 (1 - c_A,k) V`` (paper Sec. 6.4). Reporte
 ``results.json``: episodes leaving ``R_r`` per controller (paper: 0), mean/std of ``L_e`` beside
 Table 4, the paired comparison (in how many episodes each agent beats ``regular``), steps outside
 the zone, the steady-state neighbourhood each settles in (mean of the last 50 states) against the
-economic optimum over ``R_r``, time per step (median, p95). The ``r2`` of each objective is
-checked over ``R_r`` (``min r1 > r2``, paper Sec. 3.3) and, where the paper's ``-1,000`` leaves
-less than 500 of slack, lowered as :func:`plantsim.rewards.suggest_r2` says — recorded.
+economic optimum over ``R_r``, time per step (median, p95), the input movement and settling
+(``movement``, :mod:`controllers.movement`: mean and largest ``|Δu|`` per step, the share of
+steps at a bound of U, each state's peak-to-peak in an episode's last quarter). The ``r2`` of
+each objective is checked over ``R_r`` (``min r1 > r2``, paper Sec. 3.3) and, where the paper's
+``-1,000`` leaves less than 500 of slack, lowered as :func:`plantsim.rewards.suggest_r2` says —
+recorded.
 Figures: ``fig9_states.png`` (economic vs economic-zone from one state, zone band, optimum),
 ``inputs.png``, ``le_per_episode.png``. CSVs: ``episodes.csv``, ``trajectories_fig9.csv``.
 
@@ -47,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from controllers.closed_loop import Trajectory, run_closed_loop
+from controllers.movement import episode_columns, rows_summary
 from controllers.online import episode_row, run_online
 from controllers.plant_models import backup_lqr, controller_model, is_cstr, model_plant
 from controllers.ppo_config import PPOConfig
@@ -536,7 +540,12 @@ def _run_mpc(
 
 def _plain_row(e: int, traj: Trajectory, rcis: Any) -> dict[str, Any]:
     outside = ~np.asarray(rcis.polytope.contains(traj.x), dtype=bool)
-    return {"episode": e, "left_R": int(outside.any()), "steps_outside_R": int(outside.sum())}
+    return {
+        "episode": e,
+        "left_R": int(outside.any()),
+        "steps_outside_R": int(outside.sum()),
+        **episode_columns(traj),
+    }
 
 
 def _write(
@@ -569,6 +578,7 @@ def _write(
             "settled_std": sample_std(settled, axis=0).tolist(),
             "paper_L_e_mean": PAPER_TABLE_4.get(k) if paper else None,
             "wall_seconds": c["wall_seconds"],
+            "movement": rows_summary(rows, rp.spec),
         }
         if "regular" in le and k != "regular":
             entry["episodes_beating_regular"] = int(np.sum(le[k] > le["regular"]))

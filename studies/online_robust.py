@@ -23,7 +23,8 @@ while a disturbance acts (the CSTR: on ``(c_Af, T_f)``). One *arm* per pair (che
   closed form's).
 
 Each arm starts from the same offline agent and the same initial states in ``R_r``, learns
-online, and counts the episodes that leave ``R_r`` from the plant's trajectories. The cost of
+online, and counts the episodes that leave ``R_r`` from the plant's trajectories; each arm also
+records its input movement and settling (``movement``, :mod:`controllers.movement`). The cost of
 each check is the timing study's (:mod:`studies.timing`). Outputs in
 ``<out>/online-robust/<preset>/``: ``results.json``, ``arms.csv``, ``exits.png``,
 ``state_trajectories.png`` / ``input_trajectories.png`` (two episodes of the offline agent from
@@ -69,6 +70,7 @@ from typing import Any
 import numpy as np
 
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
+from controllers.movement import rows_summary
 from controllers.online import load_saved_agent, run_online
 from controllers.plant_models import backup_lqr, model_plant
 from controllers.proposers import (
@@ -448,6 +450,7 @@ def main(config: OnlineRobustConfig | None = None) -> Path:
                 dist.seconds / dist.calls if d == "worst" and dist.calls else None
             ),
             "wall_seconds": time.perf_counter() - t0,
+            "movement": rows_summary(rows, spec),
         }
     _figures(cfg, rcis, offline, x_test[:2], lqr, rp)
     _write(

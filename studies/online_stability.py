@@ -16,7 +16,9 @@ Reported (``results.json``, every number): episodes that left R — counted from
 trajectories with the polytope, independently of the supervisor's bookkeeping (must be 0);
 interventions, unsafe proposals, updates, backup uses, the share of unsafe proposals resolved by
 retraining; offline vs retrained failure rates beside the paper's 7.91% → 0.02%; per-step time
-of safe steps and of retraining steps; wall time. Files: ``episodes.csv`` (one row per online
+of safe steps and of retraining steps; wall time; the input movement and settling
+(:mod:`controllers.movement`) of the supervised online episodes and of the figures' runs of the
+offline (and retrained) agent (``movement``). Files: ``episodes.csv`` (one row per online
 episode), ``figure_episodes.csv``, ``state_trajectories.png`` (Fig. 5), ``input_trajectories.png``
 (Fig. 6), ``retrained-agent/``, ``test_states.csv``, ``config.json``.
 
@@ -45,6 +47,7 @@ from numpy.typing import NDArray
 
 from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
+from controllers.movement import movement_of, rows_summary
 from controllers.online import load_agent, nominal_supervisor, row_keys, run_online
 from controllers.proposers import (
     batch_policy,
@@ -345,6 +348,15 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
             "n_failed_retrained": None if f_re is None else f_re.n_failed,
         },
         "figure_test_state_indices": [int(i) for i in pick],
+        "movement": {
+            "online": rows_summary(rows, rp.spec),
+            **{
+                f"figure_{name}": movement_of(trajs).summary(rp.spec)
+                if cfg.episode_steps >= 2
+                else None
+                for name, trajs in runs.items()
+            },
+        },
         "paper": PAPER,
         "wall_seconds_total": time.perf_counter() - t_start,
     }

@@ -1,5 +1,7 @@
 """The paper's tables beside ours: Tables 2, 3 and 4, the online and robust counts, the timing
-(each function gives the blocks of one table).
+(each function gives the blocks of one table), and the input movement of each controller beside
+them (:mod:`controllers.movement`'s digest in a study's results; "not recorded" in a results
+file without it).
 """
 
 from __future__ import annotations
@@ -7,10 +9,61 @@ from __future__ import annotations
 from studies.paper import PAPER
 from studies.report.context import Context
 from studies.report.document import Block, Table
-from studies.report.fields import NR, as_number, dig, fmt, fmt_count, fmt_pm, fmt_time
+from studies.report.fields import (
+    NOT_RECORDED,
+    NR,
+    as_number,
+    dig,
+    fmt,
+    fmt_count,
+    fmt_fraction,
+    fmt_pm,
+    fmt_time,
+)
 from studies.report.verdicts import GUARANTEES
 
-__all__ = ["table2", "table3", "table4", "table_online", "table_robust", "table_timing"]
+__all__ = [
+    "movement_table",
+    "table2",
+    "table3",
+    "table4",
+    "table_online",
+    "table_robust",
+    "table_timing",
+]
+
+
+def _per_name(m: object, key: str, units: str, digits: int, *, share: bool = False) -> str:
+    """``name value unit, ...`` of a movement digest's ``key`` (a fraction as a percentage with
+    ``share``); ``not recorded`` without the digest or the key."""
+    values = dig(m, key)
+    if not isinstance(values, dict) or not values:
+        return NOT_RECORDED
+    unit_of = dig(m, units)
+    parts = []
+    for name, v in values.items():
+        unit = str(dig(unit_of, name)) if isinstance(unit_of, dict) and name in unit_of else ""
+        parts.append(f"{name} {fmt_fraction(v) if share else fmt(v, digits, unit)}")
+    return ", ".join(parts)
+
+
+def _movement_cells(m: object) -> list[str]:
+    """Mean and largest ``|Δu|`` per step, the steps at a bound of U, the last quarter's
+    peak-to-peak of each state."""
+    return [
+        _per_name(m, "mean_abs_du_per_step", "input_units", 2),
+        _per_name(m, "max_abs_du_per_step", "input_units", 2),
+        _per_name(m, "share_of_steps_at_U_bound", "input_units", 1, share=True),
+        _per_name(m, "tail_peak_to_peak_mean", "state_units", 3),
+    ]
+
+
+def movement_table(entries: list[tuple[str, object]], first: str, caption: str) -> Table:
+    """One row per ``(name, movement digest)``: the input movement and settling beside a
+    study's counts; column ``first`` names the controller or arm."""
+    rows = [[name, *_movement_cells(m)] for name, m in entries] or [["–"] * 5]
+    return Table([first, "mean |Δu| per step", "largest |Δu| per step", "steps at a bound of U",
+                  "state peak to peak, last quarter"], rows, caption)  # fmt: skip
 
 
 def table2(ctx: Context) -> list[Block]:
@@ -93,6 +146,21 @@ def table_online(ctx: Context) -> list[Block]:
          "none (no unsafe proposal)" if as_number(dig(on, "unsafe_proposals")) == 0
          else fmt_time(dig(on, "mean_seconds_unsafe_step"))],
     ]  # fmt: skip
+    mv = dig(d, "movement")
+    for what, key in (
+        ("supervised online episodes", "online"),
+        ("offline agent, figure runs", "figure_offline"),
+        ("retrained agent, figure runs", "figure_retrained"),
+    ):
+        if key == "figure_retrained" and dig(d, "learns") is False:
+            continue
+        m = dig(mv, key)
+        rows += [
+            [f"mean |Δu| per step, {what}", "not reported",
+             _per_name(m, "mean_abs_du_per_step", "input_units", 2)],
+            [f"steps at a bound of U, {what}", "not reported",
+             _per_name(m, "share_of_steps_at_U_bound", "input_units", 1, share=True)],
+        ]  # fmt: skip
     if d is None:
         rows = [[r[0], r[1], "–"] for r in rows]
     return [Table(["Sec. 5.5 (CIS, nominal plant)", "paper", "ours"], rows,
@@ -130,10 +198,16 @@ def table_robust(ctx: Context) -> list[Block]:
         f" on R_r; paper {fmt(PAPER['robust.rcis_agent_failure'].value, 2, '%')}) and the same "
         "initial states and disturbance draws."
     )
+    entries = [(name, dig(a, "movement")) for name, a in
+               (arms.items() if isinstance(arms, dict) else [])]  # fmt: skip
     return [Table(["check", "what it is", "disturbance", "episodes", "left R_r",
                    "paper left R_r",
                    "unsafe proposals", "resolved by retraining", "backup ctrl / table",
-                   "time per safe step"], rows, cap)]  # fmt: skip
+                   "time per safe step"], rows, cap),
+            movement_table(entries, "arm", "Input movement and settling per arm (not in the "
+                           "paper): the applied inputs' step-to-step change (U's units), the "
+                           "share of steps at a bound of U, the states' peak to peak in the "
+                           "last quarter of an episode (mean over episodes).")]  # fmt: skip
 
 
 def table_timing(ctx: Context) -> list[Block]:
@@ -192,6 +266,13 @@ def table4(ctx: Context) -> list[Block]:
     cap = (f"Paper Table 4 (mean L_e over {PAPER['objectives.episodes'].value:,} online "
            "episodes) beside ours; the economic MPC "
            "rows are beyond the paper.")  # fmt: skip
+    entries = [(name, dig(c, "movement")) for name, c in
+               (ctrl.items() if isinstance(ctrl, dict) else [])]  # fmt: skip
     return [Table(["controller", "paper mean L_e", "ours mean L_e ± std", "left R_r",
                    "episodes beating regular", "mean steps outside zone",
-                   "settles at (c_A, T)"], rows, cap)]  # fmt: skip
+                   "settles at (c_A, T)"], rows, cap),
+            movement_table(entries, "controller", "Input movement and settling per controller "
+                           "(not in the paper), on the same episodes as L_e: the applied "
+                           "inputs' step-to-step change (U's units), the share of steps at a "
+                           "bound of U, the states' peak to peak in the last quarter of an "
+                           "episode (mean over episodes).")]  # fmt: skip
