@@ -38,6 +38,14 @@ def test_demo_writes_config_results_and_figures(tmp_path: Path) -> None:
         results["runs"][0]["x_final"], results["controller"]["x_s"], atol=1e-3
     )
     assert (out / "state_space.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the input movement, recomputed from the saved trajectories
+    saved = np.load(out / "trajectories.npz")
+    du = [np.abs(np.diff(saved[f"u_applied_{i}"][:, 0])) for i in range(2)]
+    m = results["movement"]
+    ((name, mean),) = m["mean_abs_du_per_step"].items()
+    assert m["episodes"] == 2 and np.isclose(mean, np.mean([d.mean() for d in du]))
+    assert m["max_abs_du_per_step"][name] == max(d.max() for d in du)
+    assert 0.0 <= m["share_of_steps_at_U_bound"][name] <= 1.0
 
 
 def test_demo_rejects_bad_config() -> None:

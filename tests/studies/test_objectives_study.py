@@ -61,6 +61,9 @@ def test_objectives_study_end_to_end(set_file: Path, tmp_path: Path) -> None:
     r2 = ctl["economic-zone"]["r2"]
     assert r2["min_r1"] - r2["r2"] >= 500 and ctl["regular"]["r2"]["r2"] == -1000
     assert ctl["mpc"]["seconds_per_step"]["median"] > 0
+    for k, c in ctl.items():  # every controller's input movement, on its own episodes
+        assert c["movement"]["episodes"] == 3, k
+        assert all(0.0 <= v <= 1.0 for v in c["movement"]["share_of_steps_at_U_bound"].values())
     for name in ("fig9_states.png", "inputs.png", "le_per_episode.png", "trajectories_fig9.csv"):
         assert (folder / name).exists()
     assert set(res["fig9"]) == {"economic agent", "economic-zone agent"}

@@ -81,6 +81,8 @@ def test_worst_case_arms_stay_in_the_rcis(setup: dict, tmp_path: Path) -> None:
     for name, a in arms.items():  # the search's cost is recorded where it ran
         assert (a["disturbance_seconds_per_step"] is not None) == name.endswith("-worst")
     assert arms["milp-worst"]["episodes"] == 1
+    for name, a in arms.items():  # each arm's input movement, over its own episodes
+        assert a["movement"]["episodes"] == a["episodes"], name
     for name in ("arms.csv", "exits.png", "config.json", "state_trajectories.png"):
         assert (folder / name).exists()
     # every arm ran its episodes; the MILP's arm fewer (its cost is HiGHS's)

@@ -86,6 +86,9 @@ def test_study_runs_resumes_and_reports(setup: dict, tmp_path: Path) -> None:
     assert res_b["agent_digest_retrained"] == res["agent_digest_retrained"]
     assert res_b["online"]["updates"] == on["updates"]
     assert res_b["failure_rate_percent"] == fr
+    mv = res["movement"]
+    assert mv["online"]["episodes"] == 6 and mv["figure_offline"]["episodes"] == 2
+    assert res_b["movement"]["online"] == mv["online"]  # the resumed rows carry it too
 
 
 def test_hard_starts_come_first_and_are_where_the_agent_alone_fails(
