@@ -4,14 +4,16 @@
 inputs ``(n, T, n_u)``) and the plant's input box U and gives, per episode, the mean and largest
 ``|u_k - u_{k-1}|`` per step of each input (physical units), the share of steps at which each
 input sits at a bound of U (within ``BOUND_TOL`` of U's width), and each state's peak-to-peak
-range over the last quarter of the episode. :meth:`Movement.summary` is the JSON digest a study
+range over the last quarter of the episode; :func:`policy_movement` runs a batched policy alone
+(no supervisor) on a batch plant and measures its episodes that stay in a set.
+:meth:`Movement.summary` is the JSON digest a study
 records per controller; :meth:`Movement.columns` / :meth:`Movement.from_rows` carry the
 per-episode values in an episode's row (:func:`controllers.online.episode_row`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +28,7 @@ __all__ = [
     "episode_columns",
     "measure_movement",
     "movement_of",
+    "policy_movement",
     "rows_summary",
 ]
 
@@ -159,3 +162,58 @@ def rows_summary(rows: Sequence[dict[str, Any]], spec: PlantSpec) -> dict[str, A
     """:meth:`Movement.summary` of the episodes' rows (None when a row lacks the columns)."""
     m = Movement.from_rows(rows, spec)
     return None if m is None else m.summary(spec)
+
+
+def policy_movement(
+    policy: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    plant: Any,
+    region: Any,
+    x0: ArrayLike,
+    episode_steps: int,
+) -> tuple[Movement | None, int]:
+    """The batched ``policy`` applied directly (no supervisor) from each row of ``x0`` for
+    ``episode_steps`` steps on ``plant`` (a :class:`~plantsim.plant.BatchPlant`, in chunks of
+    its ``n`` instances), as the failure-rate test runs it; an episode whose state leaves
+    ``region`` is stopped there (parked at its start) and not measured.
+
+    Returns:
+        The :func:`measure_movement` of the episodes that stayed in ``region`` throughout
+        (None if none did, or ``episode_steps < 2``) and their number.
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    n = plant.n
+    xs: list[NDArray[np.float64]] = []
+    us: list[NDArray[np.float64]] = []
+    for start in range(0, len(x0), n):
+        m = min(n, len(x0) - start)
+        init = x0[np.resize(np.arange(start, start + m), n)]
+        plant.reset(init)
+        x = init.copy()
+        X = np.empty((n, episode_steps + 1, x0.shape[1]))
+        Uu: NDArray[np.float64] | None = None
+        X[:, 0] = init
+        failed = np.zeros(n, dtype=bool)
+        failed[m:] = True  # padding
+        for k in range(episode_steps):
+            u = np.asarray(policy(x), dtype=np.float64)
+            if Uu is None:
+                Uu = np.empty((n, episode_steps, u.shape[1]))
+            Uu[:, k] = u
+            x = np.asarray(plant.step(u), dtype=np.float64).copy()
+            X[:, k + 1] = x
+            out = ~np.asarray(region.contains(x), dtype=bool) & ~failed
+            if out.any():
+                idx = np.flatnonzero(out)
+                failed[idx] = True
+                plant.reset(init[idx], index=idx)
+                x[idx] = init[idx]
+            if failed.all():
+                break
+        keep = np.flatnonzero(~failed)
+        if len(keep) and Uu is not None:
+            xs.append(X[keep])
+            us.append(Uu[keep])
+    kept = sum(len(a) for a in xs)
+    if kept == 0 or episode_steps < 2:
+        return None, kept
+    return measure_movement(np.concatenate(xs), np.concatenate(us), plant.spec.U), kept

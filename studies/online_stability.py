@@ -17,10 +17,11 @@ trajectories with the polytope, independently of the supervisor's bookkeeping (m
 interventions, unsafe proposals, updates, backup uses, the share of unsafe proposals resolved by
 retraining; offline vs retrained failure rates beside the paper's 7.91% → 0.02%; per-step time
 of safe steps and of retraining steps; wall time; the input movement and settling
-(:mod:`controllers.movement`) of the supervised online episodes and of the figures' runs of the
-offline (and retrained) agent (``movement``). Files: ``episodes.csv`` (one row per online
-episode), ``figure_episodes.csv``, ``state_trajectories.png`` (Fig. 5), ``input_trajectories.png``
-(Fig. 6), ``retrained-agent/``, ``test_states.csv``, ``config.json``.
+(:mod:`controllers.movement`) of the supervised online episodes, of the figures' runs and of the
+offline (and retrained) agent alone on the test states that it keeps in R (``movement``).
+Files: ``episodes.csv`` (one row per online episode), ``figure_episodes.csv``,
+``state_trajectories.png`` (Fig. 5), ``input_trajectories.png`` (Fig. 6), ``retrained-agent/``,
+``test_states.csv``, ``config.json``.
 
 **Any controller** (``controller``, :mod:`controllers.proposers`): instead of the saved agent,
 the economic MPC (``mpc``), the LQR backup controller (``lqr``) or a user's ``module:attr``
@@ -47,7 +48,7 @@ from numpy.typing import NDArray
 
 from controllers.closed_loop import Trajectory, run_closed_loop
 from controllers.evaluation import EvalConfig, failure_rate, prepare_test_states
-from controllers.movement import movement_of, rows_summary
+from controllers.movement import movement_of, policy_movement, rows_summary
 from controllers.online import load_agent, nominal_supervisor, row_keys, run_online
 from controllers.proposers import (
     batch_policy,
@@ -315,6 +316,11 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     runs = _figure_runs(cfg, cis, shown, fig_x0, rp)
     _write_figure_csv(folder / "figure_episodes.csv", runs, rp.spec)
     _plot(folder, runs, cis, cfg)
+    tested = {"offline": policy, **({"retrained": batch_policy(retrained)} if learning else {})}
+    test_movement = {
+        f"test_{name}": _test_movement(pol, test_plant, R, x_test, cfg.episode_steps, rp.spec)
+        for name, pol in tested.items()
+    }
 
     n_left = sum(r["left_R"] for r in rows)
     results = {
@@ -350,6 +356,7 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
         "figure_test_state_indices": [int(i) for i in pick],
         "movement": {
             "online": rows_summary(rows, rp.spec),
+            **test_movement,
             **{
                 f"figure_{name}": movement_of(trajs).summary(rp.spec)
                 if cfg.episode_steps >= 2
@@ -363,6 +370,17 @@ def main(config: OnlineStabilityConfig | None = None) -> Path:
     write_json_atomic(folder / "results.json", seal(results))
     _print(results, cfg)
     return folder
+
+
+def _test_movement(
+    policy: Any, plant: Any, R: Any, x_test: NDArray[np.float64], steps: int, spec: PlantSpec
+) -> dict[str, Any] | None:
+    """The movement of a policy alone on the test states, over the episodes that stay in R
+    (:func:`controllers.movement.policy_movement`); None if none does."""
+    m, kept = policy_movement(policy, plant, R, x_test, steps)
+    if m is None:
+        return None
+    return {**m.summary(spec), "of_test_episodes": len(x_test), "measured": "stayed in R"}
 
 
 def _digest(agent: Any) -> str | None:

@@ -149,10 +149,12 @@ def table_online(ctx: Context) -> list[Block]:
     mv = dig(d, "movement")
     for what, key in (
         ("supervised online episodes", "online"),
+        ("offline agent alone, test episodes that stay in R", "test_offline"),
+        ("retrained agent alone, test episodes that stay in R", "test_retrained"),
         ("offline agent, figure runs", "figure_offline"),
         ("retrained agent, figure runs", "figure_retrained"),
     ):
-        if key == "figure_retrained" and dig(d, "learns") is False:
+        if key.endswith("_retrained") and dig(d, "learns") is False:
             continue
         m = dig(mv, key)
         rows += [

@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.movement import BOUND_TOL, Movement, measure_movement, movement_of
+from controllers.movement import (
+    BOUND_TOL,
+    Movement,
+    measure_movement,
+    movement_of,
+    policy_movement,
+)
 from plantsim.cstr import CSTR_SPEC
 from plantsim.spec import Box
 
@@ -101,3 +107,31 @@ def test_movement_of_trajectories() -> None:
     m = movement_of(trajs)
     np.testing.assert_allclose(m.du_mean, [[22 / 3], [4 / 3]])
     np.testing.assert_allclose(m.tail_p2p, [[3.0, 3.0], [0.0, 0.0]])
+
+
+def test_policy_movement_measures_the_episodes_that_stay() -> None:
+    from controllers.evaluation import failure_rate
+    from plantsim.fmu_plant import cstr_batch
+
+    class Band:
+        def contains(self, x: np.ndarray) -> np.ndarray:
+            return (x[:, 1] > 346.0) & (x[:, 1] < 355.0)
+
+    def policy(x: np.ndarray) -> np.ndarray:  # bang-bang on T: hops between U's bounds
+        return np.where(x[:, 1:2] > 350.0, 285.0, 315.0)
+
+    plant = cstr_batch(3)
+    x0 = np.array([[0.5, 350.0], [0.45, 352.0], [0.55, 348.0], [0.4, 354.9]])
+    m, kept = policy_movement(policy, plant, Band(), x0, 12)
+    res = failure_rate(policy, plant, Band(), x0, 12)
+    assert 0 < kept == res.n_episodes - res.n_failed < len(x0)
+    assert m is not None and len(m.du_mean) == kept
+    assert np.all(m.at_bound == 1.0)  # every input at a bound of U
+    # |Δu| is 0 or 30 K per step
+    assert np.all((m.du_max == 30.0) | (m.du_max == 0.0))
+
+    class Nowhere:
+        def contains(self, x: np.ndarray) -> np.ndarray:
+            return np.zeros(len(x), dtype=bool)
+
+    assert policy_movement(policy, plant, Nowhere(), x0, 12) == (None, 0)

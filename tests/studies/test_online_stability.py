@@ -88,6 +88,10 @@ def test_study_runs_resumes_and_reports(setup: dict, tmp_path: Path) -> None:
     assert res_b["failure_rate_percent"] == fr
     mv = res["movement"]
     assert mv["online"]["episodes"] == 6 and mv["figure_offline"]["episodes"] == 2
+    for name in ("offline", "retrained"):  # alone on the test states: those that stay in R
+        kept, m = 60 - fr[f"n_failed_{name}"], mv[f"test_{name}"]
+        assert m is None if kept == 0 else (m["episodes"], m["of_test_episodes"]) == (kept, 60)
+    assert mv["test_retrained"] is not None
     assert res_b["movement"]["online"] == mv["online"]  # the resumed rows carry it too
 
 

@@ -35,6 +35,8 @@ def test_movement_rows_are_added_lines_only(tmp_path: Path) -> None:
     for line in (
         "| mean |Δu| per step, supervised online episodes | not reported | not recorded |",
         "| steps at a bound of U, offline agent, figure runs | not reported | not recorded |",
+        "| mean |Δu| per step, offline agent alone, test episodes that stay in R | not reported "
+        "| not recorded |",
     ):
         assert line.replace("|Δu|", "\\|Δu\\|") in before
     assert "| regular | not recorded | not recorded | not recorded | not recorded |" in before
@@ -42,7 +44,8 @@ def test_movement_rows_are_added_lines_only(tmp_path: Path) -> None:
 
     def online(d: dict) -> None:
         d["movement"] = {"online": _digest(27.93, 0.9), "figure_offline": _digest(28.1, 0.95),
-                         "figure_retrained": _digest(3.25, 0.05)}  # fmt: skip
+                         "figure_retrained": _digest(3.25, 0.05),
+                         "test_offline": _digest(26.5, 0.85)}  # fmt: skip
 
     def robust(d: dict) -> None:
         for a in d["arms"].values():
@@ -63,6 +66,14 @@ def test_movement_rows_are_added_lines_only(tmp_path: Path) -> None:
     du = "| mean \\|Δu\\| per step"
     assert f"{du}, supervised online episodes | not reported | Tc 27.93 K |" in new
     assert "| steps at a bound of U, retrained agent, figure runs | not reported | Tc 5.0% |" in new
+    assert (
+        f"{du}, offline agent alone, test episodes that stay in R | not reported | Tc 26.50 K |"
+        in new
+    )
+    assert (
+        f"{du}, retrained agent alone, test episodes that stay in R | not reported | not recorded |"
+        in new
+    )
     assert "| regular | Tc 1.75 K | Tc 30.00 K | Tc 0.0% | cA 0.012 mol/L, T 4.500 K |" in new
     tail = "cA 0.012 mol/L, T 4.500 K |"
     assert f"| milp-uniform | Tc 12.50 K | Tc 30.00 K | Tc 40.0% | {tail}" in new
