@@ -94,7 +94,7 @@ def run_benchmark(command: str, quick: bool) -> str:
     shown = " ".join(["python", f"benchmarks/{argv[0]}", *argv[1:]])
     return (
         f"`{shown}` on {machine()}, {started}, commit {_commit()}; load average (1, 5, 15 min) "
-        f"before {before}, after {_load()}:\n\n```text\n{done.stdout.rstrip()}\n```"
+        f"before {before}, after {_load()}:\n\n```text\n{done.stdout.strip(chr(10))}\n```"
     )
 
 
