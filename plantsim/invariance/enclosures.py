@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from plantsim.invariance.grid import Grid, input_grid, input_halfwidth
+from plantsim.invariance.grid import Grid, check_grid_counts, input_grid, input_halfwidth
 from plantsim.invariance.models import EnclosureModel, ModelEvaluationError
 from plantsim.invariance.settings import CISConfig
 from plantsim.spec import Box, SpecError
@@ -206,6 +206,7 @@ def successor_enclosures(
         ModelEvaluationError: the model's right-hand side is not finite at a cell centre.
     """
     spec = model.spec
+    check_grid_counts(spec, config.n_cells, config.n_inputs)
     grid = Grid(spec.X, tuple(config.n_cells))
     inputs = input_grid(spec.U, tuple(config.n_inputs))
     n_x = spec.n_x

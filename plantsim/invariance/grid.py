@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 from plantsim.config import ConfigError
 from plantsim.spec import Box, SpecError
 
-__all__ = ["Grid", "input_grid", "input_halfwidth"]
+__all__ = ["Grid", "check_grid_counts", "input_grid", "input_halfwidth"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,28 @@ class Grid:
     def from_dict(cls, d: dict[str, Any]) -> Grid:
         """Inverse of :meth:`to_dict`."""
         return cls(Box(tuple(d["box"]["low"]), tuple(d["box"]["high"])), tuple(d["shape"]))
+
+
+def check_grid_counts(spec: Any, n_cells: Any, n_inputs: Any) -> None:
+    """That a set computation's grid has one cell count per state and one input count per input
+    of ``spec`` (a :class:`~plantsim.spec.PlantSpec`).
+
+    Raises:
+        ConfigError: a count is missing or extra; the message names the setting, the plant's
+            states or inputs and the command-line option that sets it.
+    """
+    for setting, counts, names in (
+        ("n_cells", tuple(n_cells), spec.state_names),
+        ("n_inputs", tuple(n_inputs), spec.input_names),
+    ):
+        if len(counts) != len(names):
+            flag = "--cis." + setting.replace("_", "-")
+            example = ",".join([str(counts[0] if counts else 64)] * len(names))
+            raise ConfigError(
+                f"cis.{setting} = {counts} has {len(counts)} count(s), but plant {spec.name!r} "
+                f"has {len(names)} ({', '.join(names)}): give one count each, e.g. "
+                f"`{flag} {example}`"
+            )
 
 
 def input_grid(U: Box, n_inputs: tuple[int, ...]) -> NDArray[np.float64]:

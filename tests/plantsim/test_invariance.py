@@ -17,6 +17,7 @@ import pytest
 import scipy.sparse as sparse
 from scipy.integrate import solve_ivp
 
+from plantsim.config import ConfigError
 from plantsim.cstr import CSTR_SPEC, CSTRParameters, cstr_jacobian, cstr_rhs
 from plantsim.invariance import (
     CISConfig,
@@ -417,3 +418,18 @@ def test_default_sets_match_the_paper_and_pass_10000_radau_states(default_sets: 
     w[:2000] = CSTR_SPEC.W.vertices()[rng.integers(0, 4, 2000)]
     y = batch_radau(x, enc.inputs[inputs], w)
     assert np.all((y >= enc.lo[cells, inputs]) & (y <= enc.hi[cells, inputs]))
+
+
+def test_grid_counts_name_the_setting_and_the_option_that_fixes_them() -> None:
+    from plantsim.invariance.grid import check_grid_counts
+
+    check_grid_counts(CSTR_SPEC, (64, 64), (13,))
+    with pytest.raises(ConfigError) as e:
+        check_grid_counts(CSTR_SPEC, (64,), (13,))
+    assert str(e.value) == (
+        "cis.n_cells = (64,) has 1 count(s), but plant 'cstr' has 2 (cA, T): give one count "
+        "each, e.g. `--cis.n-cells 64,64`"
+    )
+    with pytest.raises(ConfigError, match=r"cis.n_inputs = \(13, 13\) has 2 count\(s\), but plant "
+                       r"'cstr' has 1 \(Tc\).*`--cis.n-inputs 13`"):  # fmt: skip
+        check_grid_counts(CSTR_SPEC, (64, 64), (13, 13))
